@@ -1,0 +1,8 @@
+//! One file per subcommand. Each holds only flag parsing and printing; the work is done by
+//! library functions that tests call directly.
+
+pub mod bench;
+pub mod data;
+pub mod generate;
+pub mod index;
+pub mod models;

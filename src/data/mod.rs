@@ -1,0 +1,1 @@
+//! The Goalstep-Spatial dataset (under construction).

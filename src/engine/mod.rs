@@ -1,0 +1,1 @@
+//! Offline LLM runtime (under construction).

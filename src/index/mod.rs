@@ -1,0 +1,1 @@
+//! Vector stores and retrieval databases (under construction).

@@ -1,0 +1,18 @@
+//! retask: transfer household action sequences between heterogeneous spaces with local
+//! open-weight models.
+//!
+//! The crate is a library with a thin binary (`src/main.rs`). Modules, in the order data flows:
+//!
+//! - [`store`]: the model manifest and the on-disk model store (pull, verify, resolve).
+//! - [`engine`]: a general offline LLM runtime: GGUF models, tokenizers, chat templates,
+//!   sampling, KV caches, constrained decoding, sentence embeddings. It knows nothing about
+//!   scene graphs or action sequences.
+//! - [`index`]: vector stores over `usearch`, and the paper's two retrieval databases.
+//! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
+//!
+//! See `ARCHITECTURE.md` for the code map and the invariants.
+
+pub mod data;
+pub mod engine;
+pub mod index;
+pub mod store;

@@ -1,0 +1,1 @@
+//! Model manifest and local model store (under construction).
