@@ -7,7 +7,8 @@
 //! - [`engine`]: a general offline LLM runtime: GGUF models, tokenizers, chat templates,
 //!   sampling, KV caches, constrained decoding, sentence embeddings. It knows nothing about
 //!   scene graphs or action sequences.
-//! - [`index`]: vector stores over `usearch`, and the paper's two retrieval databases.
+//! - [`index`]: vector stores over `usearch`: build, save/load, top-k. Also domain-free.
+//! - [`retrieval`]: the paper's goal-step and spatial databases (f_gs, f_s) over [`index`].
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
@@ -15,4 +16,5 @@
 pub mod data;
 pub mod engine;
 pub mod index;
+pub mod retrieval;
 pub mod store;

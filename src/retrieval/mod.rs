@@ -1,0 +1,1 @@
+//! The goal-step and spatial retrieval databases (under construction).
