@@ -1,8 +1,107 @@
-//! (under construction)
+//! `retask generate`: chat with (or complete text from) a local model, streaming to stdout.
 
-#[derive(clap::Args)]
-pub struct Args {}
+use super::common::{load_llm, ModelArgs};
+use anyhow::Context;
+use retask::engine::{GenerateOptions, GenerateRequest, Message, Prompt, SamplingOptions};
+use std::io::{Read, Write};
+use std::path::PathBuf;
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this subcommand is under construction")
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// The user message (or, with --raw, the text to continue).
+    #[arg(long, short)]
+    pub prompt: String,
+    /// A system message placed before the prompt.
+    #[arg(long, short)]
+    pub system: Option<String>,
+    /// Continue the prompt as plain text instead of applying the chat template.
+    #[arg(long, conflicts_with = "system")]
+    pub raw: bool,
+    /// Most tokens to generate.
+    #[arg(long, default_value_t = 256)]
+    pub max_tokens: usize,
+    /// Random seed; the same seed, prompt and model give the same output.
+    #[arg(long, default_value_t = SamplingOptions::default().seed)]
+    pub seed: u64,
+    /// Sampling temperature; 0 picks the most likely token every time.
+    #[arg(long, default_value_t = SamplingOptions::default().temperature)]
+    pub temperature: f32,
+    /// Sample among the k most likely tokens (0: no limit).
+    #[arg(long, default_value_t = SamplingOptions::default().top_k)]
+    pub top_k: usize,
+    /// Sample among the most likely tokens holding this probability mass.
+    #[arg(long, default_value_t = SamplingOptions::default().top_p)]
+    pub top_p: f32,
+    /// Penalty for repeating recent tokens (1: none).
+    #[arg(long, default_value_t = SamplingOptions::default().repetition_penalty)]
+    pub repeat_penalty: f32,
+    /// Constrain the output to a JSON document valid under this JSON Schema file ('-': stdin).
+    #[arg(long)]
+    pub json_schema: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let json_schema = args.json_schema.as_ref().map(read_schema).transpose()?;
+    let mut llm = load_llm(&args.model)?;
+    let prompt = if args.raw {
+        Prompt::Raw(args.prompt.clone())
+    } else {
+        let mut messages = Vec::new();
+        if let Some(system) = &args.system {
+            messages.push(Message::system(system.clone()));
+        }
+        messages.push(Message::user(args.prompt.clone()));
+        Prompt::Chat(messages)
+    };
+    let request = GenerateRequest {
+        prompt,
+        options: GenerateOptions {
+            max_tokens: args.max_tokens,
+            sampling: SamplingOptions {
+                temperature: args.temperature,
+                top_k: args.top_k,
+                top_p: args.top_p,
+                repetition_penalty: args.repeat_penalty,
+                seed: args.seed,
+                ..SamplingOptions::default()
+            },
+            json_schema,
+            ..GenerateOptions::default()
+        },
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let generation = llm.generate_streaming(&request, &mut |text| {
+        let _ = out.write_all(text.as_bytes());
+        let _ = out.flush();
+    })?;
+    writeln!(out)?;
+    let s = &generation.stats;
+    eprintln!(
+        "[{}] prompt: {} tokens ({} reused) at {:.1} tok/s | decode: {} tokens at {:.1} tok/s | stop: {:?}",
+        llm.info().name,
+        s.prompt_tokens,
+        s.reused_prompt_tokens,
+        s.prompt_tps(),
+        s.generated_tokens,
+        s.decode_tps(),
+        s.stop_reason
+    );
+    Ok(())
+}
+
+fn read_schema(path: &PathBuf) -> anyhow::Result<serde_json::Value> {
+    let text = if path.as_os_str() == "-" {
+        let mut s = String::new();
+        std::io::stdin().read_to_string(&mut s).context("cannot read the schema from stdin")?;
+        s
+    } else {
+        std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the schema file {}", path.display()))?
+    };
+    serde_json::from_str(&text).with_context(|| {
+        format!("{} is not valid JSON (a JSON Schema document is expected)", path.display())
+    })
 }

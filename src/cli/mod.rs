@@ -2,6 +2,7 @@
 //! library functions that tests call directly.
 
 pub mod bench;
+pub mod common;
 pub mod data;
 pub mod generate;
 pub mod index;

@@ -1,0 +1,285 @@
+//! Choosing the next token from logits: greedy, temperature, top-k, top-p, and a repetition
+//! penalty, with a seeded generator so a given seed reproduces a run bit for bit.
+//!
+//! Vocabularies reach 262k entries (Gemma), so nothing here sorts the whole vocabulary: top-k
+//! uses a selection, and top-p widens a selected candidate set until it holds the requested
+//! mass.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+/// How to pick tokens. `temperature == 0` means greedy (argmax).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SamplingOptions {
+    pub temperature: f32,
+    /// Keep only the `top_k` most likely tokens (0 = no limit).
+    pub top_k: usize,
+    /// Keep the smallest set of tokens whose probability reaches `top_p` (1.0 = no limit).
+    pub top_p: f32,
+    /// Divide positive logits (multiply negative ones) of recently seen tokens by this.
+    pub repetition_penalty: f32,
+    /// How many recent tokens the repetition penalty looks at.
+    pub repeat_last_n: usize,
+    pub seed: u64,
+}
+
+impl Default for SamplingOptions {
+    fn default() -> Self {
+        SamplingOptions {
+            temperature: 0.8,
+            top_k: 40,
+            top_p: 0.95,
+            repetition_penalty: 1.1,
+            repeat_last_n: 64,
+            seed: 42,
+        }
+    }
+}
+
+impl SamplingOptions {
+    /// Deterministic argmax decoding with no penalty.
+    pub fn greedy() -> SamplingOptions {
+        SamplingOptions {
+            temperature: 0.0,
+            top_k: 0,
+            top_p: 1.0,
+            repetition_penalty: 1.0,
+            ..SamplingOptions::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.temperature >= 0.0 && self.temperature.is_finite()) {
+            return Err(format!("temperature must be >= 0, got {}", self.temperature));
+        }
+        if !(self.top_p > 0.0 && self.top_p <= 1.0) {
+            return Err(format!("top_p must be in (0, 1], got {}", self.top_p));
+        }
+        if !(self.repetition_penalty > 0.0 && self.repetition_penalty.is_finite()) {
+            return Err(format!(
+                "repetition_penalty must be > 0, got {}",
+                self.repetition_penalty
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A token sampler with its own random state.
+pub struct Sampler {
+    options: SamplingOptions,
+    rng: StdRng,
+    candidates: Vec<(u32, f32)>,
+}
+
+impl Sampler {
+    pub fn new(options: SamplingOptions) -> Sampler {
+        let rng = StdRng::seed_from_u64(options.seed);
+        Sampler {
+            options,
+            rng,
+            candidates: Vec::new(),
+        }
+    }
+
+    pub fn options(&self) -> &SamplingOptions {
+        &self.options
+    }
+
+    /// Applies the repetition penalty in place, for the tokens in `history`'s recent window.
+    pub fn penalize(&self, logits: &mut [f32], history: &[u32]) {
+        let penalty = self.options.repetition_penalty;
+        if penalty == 1.0 || self.options.repeat_last_n == 0 {
+            return;
+        }
+        let start = history.len().saturating_sub(self.options.repeat_last_n);
+        let mut seen = history[start..].to_vec();
+        seen.sort_unstable();
+        seen.dedup();
+        for t in seen {
+            if let Some(l) = logits.get_mut(t as usize) {
+                *l = if *l >= 0.0 { *l / penalty } else { *l * penalty };
+            }
+        }
+    }
+
+    /// Picks a token from `logits` (already penalized/masked; `-inf` entries are never picked).
+    pub fn sample(&mut self, logits: &[f32]) -> u32 {
+        if self.options.temperature == 0.0 {
+            return argmax(logits);
+        }
+        let inv_t = 1.0 / self.options.temperature;
+        let vocab = logits.len();
+        let k = match self.options.top_k {
+            0 => vocab,
+            k => k.min(vocab),
+        };
+        let top_p = self.options.top_p;
+        // Candidate set: the k best, or (top-p only) a set grown until it holds top_p mass.
+        let mut width = if k < vocab { k } else if top_p < 1.0 { 64.min(vocab) } else { vocab };
+        loop {
+            self.select_top(logits, width);
+            let max = self.candidates[0].1;
+            if max == f32::NEG_INFINITY {
+                return argmax(logits);
+            }
+            let mass_outside = if width < vocab && k == vocab {
+                // Does the selected set already cover top_p of the full distribution?
+                let z_all: f64 = logits
+                    .iter()
+                    .map(|&l| (((l - max) * inv_t) as f64).exp())
+                    .sum();
+                let z_sel: f64 = self
+                    .candidates
+                    .iter()
+                    .map(|&(_, l)| (((l - max) * inv_t) as f64).exp())
+                    .sum();
+                1.0 - z_sel / z_all
+            } else {
+                0.0
+            };
+            if mass_outside <= 1.0 - top_p as f64 || width == vocab || k < vocab {
+                break;
+            }
+            width = (width * 4).min(vocab);
+        }
+        // Softmax over the candidates (sorted by descending logit), then the top-p cut.
+        let max = self.candidates[0].1;
+        let mut probs: Vec<f64> = self
+            .candidates
+            .iter()
+            .map(|&(_, l)| (((l - max) * inv_t) as f64).exp())
+            .collect();
+        let total: f64 = probs.iter().sum();
+        let mut keep = probs.len();
+        if top_p < 1.0 {
+            let mut acc = 0.0;
+            for (i, p) in probs.iter().enumerate() {
+                acc += p / total;
+                if acc >= top_p as f64 {
+                    keep = i + 1;
+                    break;
+                }
+            }
+        }
+        probs.truncate(keep);
+        let total: f64 = probs.iter().sum();
+        let mut r = self.rng.random::<f64>() * total;
+        for (i, p) in probs.iter().enumerate() {
+            r -= p;
+            if r <= 0.0 {
+                return self.candidates[i].0;
+            }
+        }
+        self.candidates[keep - 1].0
+    }
+
+    /// Fills `candidates` with the `width` highest logits, sorted descending (ties by id).
+    fn select_top(&mut self, logits: &[f32], width: usize) {
+        self.candidates.clear();
+        self.candidates
+            .extend(logits.iter().enumerate().map(|(i, &l)| (i as u32, l)));
+        let order = |a: &(u32, f32), b: &(u32, f32)| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0));
+        if width < self.candidates.len() {
+            self.candidates.select_nth_unstable_by(width - 1, order);
+            self.candidates.truncate(width);
+        }
+        self.candidates.sort_unstable_by(order);
+    }
+}
+
+/// Index of the largest logit (the lowest index among ties).
+pub fn argmax(logits: &[f32]) -> u32 {
+    let mut best = 0;
+    let mut best_val = f32::NEG_INFINITY;
+    for (i, &l) in logits.iter().enumerate() {
+        if l > best_val {
+            best_val = l;
+            best = i;
+        }
+    }
+    best as u32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn logits() -> Vec<f32> {
+        (0..1000).map(|i| ((i * 7919) % 1000) as f32 / 100.0).collect()
+    }
+
+    #[test]
+    fn greedy_is_argmax() {
+        let mut s = Sampler::new(SamplingOptions::greedy());
+        let l = logits();
+        assert_eq!(s.sample(&l) as usize, l.iter().position(|&x| x == 9.99).unwrap());
+    }
+
+    #[test]
+    fn same_seed_same_tokens() {
+        let l = logits();
+        let run = |seed| {
+            let mut s = Sampler::new(SamplingOptions {
+                seed,
+                temperature: 1.5,
+                ..SamplingOptions::default()
+            });
+            (0..50).map(|_| s.sample(&l)).collect::<Vec<_>>()
+        };
+        assert_eq!(run(7), run(7));
+        assert_ne!(run(7), run(8));
+    }
+
+    #[test]
+    fn top_k_limits_candidates() {
+        let l = logits();
+        let mut s = Sampler::new(SamplingOptions {
+            temperature: 100.0,
+            top_k: 3,
+            top_p: 1.0,
+            ..SamplingOptions::default()
+        });
+        let mut best: Vec<u32> = (0..1000u32).collect();
+        best.sort_by(|&a, &b| l[b as usize].total_cmp(&l[a as usize]));
+        for _ in 0..200 {
+            assert!(best[..3].contains(&s.sample(&l)));
+        }
+    }
+
+    #[test]
+    fn top_p_keeps_the_mass() {
+        // One token holds almost all mass: top-p 0.9 must always pick it.
+        let mut l = vec![0.0f32; 5000];
+        l[123] = 20.0;
+        let mut s = Sampler::new(SamplingOptions {
+            temperature: 1.0,
+            top_k: 0,
+            top_p: 0.9,
+            ..SamplingOptions::default()
+        });
+        for _ in 0..100 {
+            assert_eq!(s.sample(&l), 123);
+        }
+    }
+
+    #[test]
+    fn masked_tokens_are_never_sampled() {
+        let mut l = logits();
+        for (i, x) in l.iter_mut().enumerate() {
+            if i % 2 == 0 {
+                *x = f32::NEG_INFINITY;
+            }
+        }
+        let mut s = Sampler::new(SamplingOptions {
+            temperature: 5.0,
+            top_k: 0,
+            top_p: 1.0,
+            ..SamplingOptions::default()
+        });
+        for _ in 0..500 {
+            assert_eq!(s.sample(&l) % 2, 1);
+        }
+    }
+}
