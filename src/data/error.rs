@@ -8,14 +8,14 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     /// A file or directory could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        /// Kept out of the error chain on purpose: it is already part of the message.
+        cause: std::io::Error,
     },
     /// A file is not valid JSON, or does not have the shape of its Rust type.
-    #[error("{path}{}: {message}", line.map(|l| format!(" line {l}")).unwrap_or_default())]
+    #[error("{path}{}: {message}", line_suffix(*line))]
     Parse {
         path: PathBuf,
         /// 1-based line for JSONL files and for serde's position in JSON files.
@@ -23,18 +23,22 @@ pub enum DataError {
         message: String,
     },
     /// A file violates its JSON Schema (`data/schemas/`).
-    #[error("{path}: at {pointer}: {problem}")]
+    #[error("{path}{}: at {}: {problem}", line_suffix(*line), pointer_text(pointer))]
     Schema {
         path: PathBuf,
+        /// 1-based line of the document in a JSONL file.
+        line: Option<usize>,
         /// JSON pointer to the offending value (`""` is the document root).
         pointer: String,
         problem: String,
     },
     /// A file is well-formed but inconsistent: a dangling edge, a duplicate id, a record that
     /// does not exist, an object mentioned by the action sequence but missing from the graph.
-    #[error("{path}: at {pointer}: {problem}")]
+    #[error("{path}{}: at {}: {problem}", line_suffix(*line), pointer_text(pointer))]
     Semantic {
         path: PathBuf,
+        /// 1-based line of the document in a JSONL file.
+        line: Option<usize>,
         pointer: String,
         problem: String,
     },
@@ -48,10 +52,10 @@ pub enum DataError {
 
 impl DataError {
     /// Wraps an I/O error with the path it happened on.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    pub fn io(path: impl Into<PathBuf>, cause: std::io::Error) -> Self {
         DataError::Io {
             path: path.into(),
-            source,
+            cause,
         }
     }
 
@@ -63,8 +67,32 @@ impl DataError {
     ) -> Self {
         DataError::Semantic {
             path: path.into(),
+            line: None,
             pointer: pointer.into(),
             problem: problem.into(),
         }
+    }
+
+    /// The same error located at a line of a JSONL file.
+    pub fn at_line(mut self, at: usize) -> Self {
+        match &mut self {
+            DataError::Schema { line, .. }
+            | DataError::Semantic { line, .. }
+            | DataError::Parse { line, .. } => *line = Some(at),
+            _ => {}
+        }
+        self
+    }
+}
+
+fn line_suffix(line: Option<usize>) -> String {
+    line.map(|l| format!(" line {l}")).unwrap_or_default()
+}
+
+fn pointer_text(pointer: &str) -> &str {
+    if pointer.is_empty() {
+        "(document root)"
+    } else {
+        pointer
     }
 }

@@ -4,7 +4,7 @@
 //! ```text
 //! data/
 //!   README.md                      formats, split, S, tiers, statistics
-//!   sources/ego4d-goalstep/        goalstep_valid.json + LICENSE (MIT), copied verbatim
+//!   sources/ego4d-goalstep/        goalstep_valid.json, goalstep_video_groups.tsv, LICENSE (MIT)
 //!   sources/behavior-bddl/         synsets.csv + LICENSE_MIT, copied verbatim
 //!   knowledge/vocabulary.json      hand-written: object concepts, placement and verb rules
 //!   knowledge/substitutions.json   hand-written: functional classes (judge only)
@@ -83,6 +83,9 @@ impl Layout {
 
     pub fn goalstep_source(&self) -> PathBuf {
         self.root.join("sources/ego4d-goalstep/goalstep_valid.json")
+    }
+    pub fn video_groups_source(&self) -> PathBuf {
+        self.root.join("sources/ego4d-goalstep/goalstep_video_groups.tsv")
     }
     pub fn synsets_source(&self) -> PathBuf {
         self.root.join("sources/behavior-bddl/synsets.csv")

@@ -11,11 +11,18 @@
 //! - [`split`], [`pairs`]: the fixed split and the evaluation pairs.
 //! - [`dataset`]: [`Dataset::load`] over the committed `data/` folder.
 //! - [`layout`], [`io`]: where files live and how they are written.
+//! - [`ego4d`]: reading the Ego4D GoalStep source.
+//! - [`build`]: `retask data build` (records, split, silver graphs, lexicon, pairs, schemas).
+//! - [`schema`], [`check`]: JSON Schemas and `retask data check`.
+//! - [`stats`]: `retask data stats`.
 //!
 //! Data flows one way: sources + knowledge → `retask data build` → derived files; gold files
 //! and requirements are written by people and only read by the code.
 
+pub mod build;
+pub mod check;
 pub mod dataset;
+pub mod ego4d;
 pub mod error;
 pub mod goalstep;
 pub mod io;
@@ -24,7 +31,9 @@ pub mod lexicon;
 pub mod pairs;
 pub mod requirements;
 pub mod scene;
+pub mod schema;
 pub mod split;
+pub mod stats;
 pub mod substitution;
 pub mod vocabulary;
 

@@ -28,14 +28,16 @@ pub struct EvalPair {
     pub level: u8,
     /// The augmented target initial scene graph G_t.
     pub target_scene: SceneGraph,
-    /// Canonical names of the source objects: objects of S and of the source graph, sorted.
+    /// Canonical names of the source objects: objects of S and of the source graph that exist
+    /// before the video (products it makes are left out), sorted.
     pub source_objects: Vec<String>,
     /// The source objects added back at this level, sorted.
     pub added_source_objects: Vec<String>,
     /// Names sampled from the lexicon after adding source objects (30 ingredients, 10 tools,
     /// 2 furniture items), in sampling order.
     pub sampled_objects: Vec<String>,
-    /// Canonical names of the objects the source action sequence mentions, sorted.
+    /// Canonical names of the objects the source action sequence mentions that exist before the
+    /// video, sorted: the denominator of the inclusion ratio.
     pub sequence_objects: Vec<String>,
     /// Share of `sequence_objects` present (by name) in `target_scene`; 1.0 when S mentions
     /// no object.

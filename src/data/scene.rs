@@ -93,6 +93,16 @@ pub struct ObjectNode {
     pub final_state: String,
 }
 
+/// The initial state of a product that does not exist before the video (BDDL's `future`).
+pub const TO_BE_MADE: &str = "to_be_made";
+
+impl ObjectNode {
+    /// False for products the activity makes (initial state [`TO_BE_MADE`]).
+    pub fn exists_initially(&self) -> bool {
+        self.initial_state != TO_BE_MADE
+    }
+}
+
 /// How one object relates to another; see the module docs for the reading direction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -351,6 +361,27 @@ impl SpatialAnnotation {
         self.sequence_object_ids()
             .into_iter()
             .filter_map(|id| self.initial.node(id).map(|n| n.name.as_str()))
+            .collect()
+    }
+
+    /// The objects mentioned by the action sequence that exist before the video (products it
+    /// makes are left out), by name, sorted: what the inclusion ratio counts.
+    pub fn sequence_object_names_existing(&self) -> BTreeSet<&str> {
+        self.sequence_object_ids()
+            .into_iter()
+            .filter_map(|id| self.initial.node(id))
+            .filter(|n| n.exists_initially())
+            .map(|n| n.name.as_str())
+            .collect()
+    }
+
+    /// The names of the objects of the initial graph that exist before the video, sorted.
+    pub fn existing_object_names(&self) -> BTreeSet<&str> {
+        self.initial
+            .nodes
+            .iter()
+            .filter(|n| n.exists_initially())
+            .map(|n| n.name.as_str())
             .collect()
     }
 }

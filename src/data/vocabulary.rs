@@ -5,6 +5,7 @@
 //!   Ego4D step texts, an optional BEHAVIOR-1K synset and an optional usual place;
 //! - placement rules: where objects of a class are usually kept when the concept names no place
 //!   (perishables in the fridge, dry goods in a cabinet, cutlery in a drawer, ...);
+//! - state defaults: the usual initial state of a class (raw vegetables, appliances off);
 //! - verb rules: what a verb does to the objects it acts on (the state it leaves them in) and
 //!   which tools it implies when the text names none (frying implies a pan and a stove).
 
@@ -81,6 +82,21 @@ pub struct VerbRule {
     /// absent before the video (`to_be_made`) unless the product is mentioned earlier.
     #[serde(default)]
     pub creates: bool,
+    /// When the verb moves its objects (add, put, pour, serve, throw away): a destination named
+    /// after `in`/`into`/`to`/`on`/`onto`, or else an implied destination (the plate for
+    /// serving, the trash bin for throwing away), becomes a new placement.
+    #[serde(default)]
+    pub moves: bool,
+}
+
+/// The state an object is in before the video when its concept names none.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StateDefault {
+    /// Class-path prefix; the longest matching one wins.
+    pub class: String,
+    /// e.g. "raw" for vegetables, "off" for appliances, "clean" for tools.
+    pub state: String,
 }
 
 /// The whole vocabulary file.
@@ -89,6 +105,7 @@ pub struct VerbRule {
 pub struct ObjectVocabulary {
     pub objects: Vec<ObjectConcept>,
     pub placement: Vec<PlacementRule>,
+    pub state_defaults: Vec<StateDefault>,
     pub verbs: Vec<VerbRule>,
 }
 
@@ -106,6 +123,17 @@ impl ObjectVocabulary {
                 .filter(|r| crate::data::lexicon::class_covers(&r.class, &concept.class_path))
                 .max_by_key(|r| r.class.len())
                 .map(|r| &r.place)
+        })
+    }
+
+    /// The initial state of a concept: its own, else the most specific default, else "present".
+    pub fn initial_state_of<'a>(&'a self, concept: &'a ObjectConcept) -> &'a str {
+        concept.initial_state.as_deref().unwrap_or_else(|| {
+            self.state_defaults
+                .iter()
+                .filter(|d| crate::data::lexicon::class_covers(&d.class, &concept.class_path))
+                .max_by_key(|d| d.class.len())
+                .map_or("present", |d| d.state.as_str())
         })
     }
 }
