@@ -132,7 +132,7 @@ pub fn check_semantics(dataset: &Dataset) -> Vec<DataError> {
                     ));
                 }
             }
-            let annotations = best_annotations(dataset);
+            let annotations = dataset.best_annotations();
             match compile_lexicon(annotations.values().copied(), &dataset.vocabulary, &synsets) {
                 Ok(lexicon) if lexicon != dataset.lexicon => errors.push(DataError::semantic(
                     layout.lexicon(),
@@ -205,19 +205,6 @@ pub fn check_semantics(dataset: &Dataset) -> Vec<DataError> {
     }
     errors.extend(check_pairs(dataset));
     errors
-}
-
-/// The annotation each video is used with: gold where there is one, else silver.
-pub fn best_annotations(dataset: &Dataset) -> BTreeMap<String, &SpatialAnnotation> {
-    let mut best: BTreeMap<String, &SpatialAnnotation> = dataset
-        .silver
-        .iter()
-        .map(|(id, a)| (id.clone(), a))
-        .collect();
-    for (id, a) in &dataset.gold {
-        best.insert(id.clone(), a);
-    }
-    best
 }
 
 fn check_records(records: &[GoalStepRecord], path: &Path) -> Vec<DataError> {

@@ -94,10 +94,26 @@ impl Dataset {
         self.pairs.iter().filter(move |p| p.source_video == video_id)
     }
 
+    /// The annotation each video is used with: gold where there is one, else silver.
+    pub fn best_annotations(&self) -> BTreeMap<String, &SpatialAnnotation> {
+        best_annotations(&self.silver, &self.gold)
+    }
+
     /// The pair with this id.
     pub fn pair(&self, pair_id: &str) -> Option<&EvalPair> {
         self.pairs.iter().find(|p| p.pair_id == pair_id)
     }
+}
+
+/// Gold where there is one, else silver, by video id.
+pub fn best_annotations<'a>(
+    silver: &'a BTreeMap<String, SpatialAnnotation>,
+    gold: &'a BTreeMap<String, SpatialAnnotation>,
+) -> BTreeMap<String, &'a SpatialAnnotation> {
+    let mut best: BTreeMap<String, &SpatialAnnotation> =
+        silver.iter().map(|(k, v)| (k.clone(), v)).collect();
+    best.extend(gold.iter().map(|(k, v)| (k.clone(), v)));
+    best
 }
 
 fn load_annotations(
@@ -121,7 +137,7 @@ fn load_annotations(
 }
 
 /// Reads every `*.json` in `dir` and keys it; the file stem must equal the key.
-fn load_keyed<T: serde::de::DeserializeOwned>(
+pub(crate) fn load_keyed<T: serde::de::DeserializeOwned>(
     dir: &Path,
     key: impl Fn(&T) -> String,
 ) -> Result<BTreeMap<String, T>, DataError> {

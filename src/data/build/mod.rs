@@ -12,7 +12,7 @@ pub mod silver;
 pub mod split;
 pub mod text;
 
-use crate::data::dataset::Dataset;
+use crate::data::dataset::{best_annotations, load_keyed, Dataset};
 use crate::data::ego4d::read_goalstep;
 use crate::data::io::{read_json, to_compact_pretty, to_jsonl, write_if_changed};
 use crate::data::layout::{json_files_in, Layout};
@@ -85,29 +85,6 @@ pub fn read_video_groups(path: &Path) -> Result<BTreeMap<String, usize>, DataErr
     Ok(groups)
 }
 
-/// The annotation used for every video: gold where there is one, else silver.
-fn best<'a>(
-    silver: &'a BTreeMap<String, SpatialAnnotation>,
-    gold: &'a BTreeMap<String, SpatialAnnotation>,
-) -> BTreeMap<String, &'a SpatialAnnotation> {
-    let mut best: BTreeMap<String, &SpatialAnnotation> =
-        silver.iter().map(|(k, v)| (k.clone(), v)).collect();
-    best.extend(gold.iter().map(|(k, v)| (k.clone(), v)));
-    best
-}
-
-fn read_dir_of<T: serde::de::DeserializeOwned>(
-    dir: &Path,
-    key: impl Fn(&T) -> String,
-) -> Result<BTreeMap<String, T>, DataError> {
-    let mut map = BTreeMap::new();
-    for path in json_files_in(dir)? {
-        let value: T = read_json(&path)?;
-        map.insert(key(&value), value);
-    }
-    Ok(map)
-}
-
 /// Regenerates all derived files under `layout` (see the module docs).
 pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataError> {
     let mut report = BuildReport::default();
@@ -152,12 +129,12 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
     }
 
     let gold: BTreeMap<String, SpatialAnnotation> =
-        read_dir_of(&layout.gold_dir(), |a: &SpatialAnnotation| a.video_id.clone())?;
+        load_keyed(&layout.gold_dir(), |a: &SpatialAnnotation| a.video_id.clone())?;
     if let Some((id, _)) = gold.iter().find(|(_, a)| a.tier != Tier::Gold) {
         return Err(DataError::semantic(layout.gold(id), "/tier", "a gold file must say tier gold"));
     }
     report.gold = gold.len();
-    let annotations = best(&silver, &gold);
+    let annotations = best_annotations(&silver, &gold);
 
     let synsets = Synsets::read(&layout.synsets_source())?;
     let lexicon = compile_lexicon(annotations.values().copied(), &vocabulary, &synsets)?;
@@ -165,7 +142,7 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
     files_changed += usize::from(write_if_changed(&layout.lexicon(), &to_compact_pretty(&lexicon))?);
 
     let requirements: BTreeMap<String, TaskRequirements> =
-        read_dir_of(&layout.requirements_dir(), |r: &TaskRequirements| r.video_id.clone())?;
+        load_keyed(&layout.requirements_dir(), |r: &TaskRequirements| r.video_id.clone())?;
     report.requirements = requirements.len();
     let substitutions: SubstitutionKnowledge = read_json(&layout.substitutions())?;
     let groups = read_video_groups(&layout.video_groups_source())?;
@@ -203,7 +180,7 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
 /// The pairs a build would write for a loaded dataset and seed (used by tests to check
 /// determinism and that the committed pairs are current).
 pub fn derive_pairs(dataset: &Dataset, seed: u64) -> Result<Vec<EvalPair>, DataError> {
-    let annotations = best(&dataset.silver, &dataset.gold);
+    let annotations = dataset.best_annotations();
     let groups = read_video_groups(&dataset.layout.video_groups_source())?;
     let inputs = AugmentInputs {
         eval: &dataset.split.eval,
