@@ -85,14 +85,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 fn list(store: &Store) -> anyhow::Result<()> {
     println!("store: {}", store.root().display());
-    println!("{:<28} {:<9} {:<10} {:<14} {:>10}  path", "id", "kind", "arch", "installed", "size");
+    println!(
+        "{:<28} {:<9} {:<10} {:<14} {:>10}  path",
+        "id", "kind", "arch", "installed", "size"
+    );
     for model in store.list()? {
         println!(
             "{:<28} {:<9} {:<10} {:<14} {:>10}  {}",
             model.id,
             model.kind.as_str(),
             model.architecture,
-            if model.installed { "installed" } else { "not installed" },
+            if model.installed {
+                "installed"
+            } else {
+                "not installed"
+            },
             human_bytes(model.size),
             model.path.display()
         );
@@ -131,7 +138,11 @@ fn pull(store: &Store, args: PullArgs) -> anyhow::Result<()> {
 }
 
 fn verify(store: &Store, ids: Vec<String>) -> anyhow::Result<()> {
-    let ids = if ids.is_empty() { store.installed_ids()? } else { ids };
+    let ids = if ids.is_empty() {
+        store.installed_ids()?
+    } else {
+        ids
+    };
     if ids.is_empty() {
         println!("no models are installed in {}", store.root().display());
         return Ok(());

@@ -4,8 +4,9 @@
 //! ```text
 //! <root>/manifest.toml      models recorded by `retask models pull --hub`
 //! <root>/models/<id>/       installed files of one model (appears atomically)
-//! <root>/tmp/<id>.<pid>.*   staging areas of pulls in progress (same filesystem as models/)
+//! <root>/tmp/<id>@<pid>.*   staging areas of pulls in progress (same filesystem as models/)
 //! <root>/locks/<id>.lock    held while a model is pulled, so parallel pulls never collide
+//! <root>/locks/@manifest.lock  held while the local manifest is rewritten
 //! ```
 
 use std::ffi::OsString;
@@ -43,7 +44,8 @@ impl Layout {
     pub fn create(root: PathBuf) -> Result<Layout, StoreError> {
         let layout = Layout { root };
         for dir in [layout.models_dir(), layout.tmp_dir(), layout.locks_dir()] {
-            std::fs::create_dir_all(&dir).map_err(StoreError::io("cannot create store directory", &dir))?;
+            std::fs::create_dir_all(&dir)
+                .map_err(StoreError::io("cannot create store directory", &dir))?;
         }
         Ok(layout)
     }
@@ -72,10 +74,19 @@ impl Layout {
         self.root.join("locks")
     }
 
-    /// Takes the exclusive lock named `name` (a model id, or `manifest`), waiting for another
-    /// process that holds it. The lock is released when the guard is dropped.
-    pub fn lock(&self, name: &str) -> Result<LockGuard, StoreError> {
-        let path = self.locks_dir().join(format!("{name}.lock"));
+    /// Takes model `id`'s exclusive lock, waiting for another process that holds it. The lock
+    /// is released when the guard is dropped. A process must not take the same lock twice.
+    pub fn lock(&self, id: &str) -> Result<LockGuard, StoreError> {
+        self.lock_file(self.locks_dir().join(format!("{id}.lock")))
+    }
+
+    /// Takes the lock that serialises changes of the local manifest.
+    pub fn lock_manifest(&self) -> Result<LockGuard, StoreError> {
+        // `@` cannot occur in an id, so no model's lock has this name.
+        self.lock_file(self.locks_dir().join("@manifest.lock"))
+    }
+
+    fn lock_file(&self, path: PathBuf) -> Result<LockGuard, StoreError> {
         let file = File::options()
             .create(true)
             .truncate(false)
@@ -85,7 +96,10 @@ impl Layout {
         match file.try_lock() {
             Ok(()) => {}
             Err(std::fs::TryLockError::WouldBlock) => {
-                eprintln!("waiting for another retask process that holds {}", path.display());
+                eprintln!(
+                    "waiting for another retask process that holds {}",
+                    path.display()
+                );
                 file.lock().map_err(StoreError::io("cannot lock", &path))?;
             }
             Err(std::fs::TryLockError::Error(err)) => {
@@ -99,7 +113,8 @@ impl Layout {
     /// first removes staging areas that earlier, interrupted pulls of `id` left behind.
     pub fn staging(&self, id: &str) -> Result<Staging, StoreError> {
         let tmp = self.tmp_dir();
-        let prefix = format!("{id}.");
+        // `@` cannot occur in an id, so this prefix matches no other model's staging areas.
+        let prefix = format!("{id}@");
         if let Ok(entries) = std::fs::read_dir(&tmp) {
             for entry in entries.flatten() {
                 if entry.file_name().to_string_lossy().starts_with(&prefix) {
@@ -111,11 +126,12 @@ impl Layout {
             .duration_since(UNIX_EPOCH)
             .map(|d| d.subsec_nanos())
             .unwrap_or(0);
-        let dir = tmp.join(format!("{id}.{}.{nanos}", std::process::id()));
+        let dir = tmp.join(format!("{id}@{}.{nanos}", std::process::id()));
         let files = dir.join("files");
         let scratch = dir.join("scratch");
         for d in [&files, &scratch] {
-            std::fs::create_dir_all(d).map_err(StoreError::io("cannot create staging directory", d))?;
+            std::fs::create_dir_all(d)
+                .map_err(StoreError::io("cannot create staging directory", d))?;
         }
         Ok(Staging {
             dir,
@@ -134,7 +150,8 @@ impl Layout {
             let old = staging.dir.join("replaced");
             std::fs::rename(&target, &old).map_err(StoreError::io("cannot move aside", &target))?;
         }
-        std::fs::rename(&staging.files, &target).map_err(StoreError::io("cannot install into", &target))?;
+        std::fs::rename(&staging.files, &target)
+            .map_err(StoreError::io("cannot install into", &target))?;
         Ok(target)
     }
 }
@@ -184,10 +201,20 @@ mod tests {
 
     #[test]
     fn root_precedence_is_retask_home_then_xdg_then_home() {
-        let all = [("RETASK_HOME", "/r"), ("XDG_CACHE_HOME", "/x"), ("HOME", "/h")];
+        let all = [
+            ("RETASK_HOME", "/r"),
+            ("XDG_CACHE_HOME", "/x"),
+            ("HOME", "/h"),
+        ];
         assert_eq!(default_root(env(&all)).unwrap(), PathBuf::from("/r"));
-        assert_eq!(default_root(env(&all[1..])).unwrap(), PathBuf::from("/x/retask"));
-        assert_eq!(default_root(env(&all[2..])).unwrap(), PathBuf::from("/h/.cache/retask"));
+        assert_eq!(
+            default_root(env(&all[1..])).unwrap(),
+            PathBuf::from("/x/retask")
+        );
+        assert_eq!(
+            default_root(env(&all[2..])).unwrap(),
+            PathBuf::from("/h/.cache/retask")
+        );
         assert_eq!(
             default_root(env(&[("RETASK_HOME", ""), ("HOME", "/h")])).unwrap(),
             PathBuf::from("/h/.cache/retask")

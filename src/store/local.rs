@@ -18,7 +18,8 @@ pub fn gguf_architecture(path: &Path) -> Result<String, StoreError> {
         reason,
     };
     let file = File::open(path).map_err(StoreError::io("cannot open", path))?;
-    let content = gguf_file::Content::read(&mut BufReader::new(file)).map_err(|e| not_gguf(e.to_string()))?;
+    let content =
+        gguf_file::Content::read(&mut BufReader::new(file)).map_err(|e| not_gguf(e.to_string()))?;
     match content.metadata.get("general.architecture") {
         Some(value) => value
             .to_string()
@@ -79,9 +80,13 @@ pub fn resolve_path(path: &Path) -> Result<ResolvedModel, StoreError> {
 /// `model_type` of a Hugging Face config.json, if it has one.
 fn embedder_architecture(config: &Path) -> Result<Option<String>, StoreError> {
     let text = std::fs::read_to_string(config).map_err(StoreError::io("cannot read", config))?;
-    let json: serde_json::Value = serde_json::from_str(&text).map_err(|err| StoreError::NotEmbedderDirectory {
-        path: config.parent().unwrap_or(config).to_path_buf(),
-        missing: format!("a valid config.json ({err})"),
-    })?;
-    Ok(json.get("model_type").and_then(|v| v.as_str()).map(str::to_string))
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|err| StoreError::NotEmbedderDirectory {
+            path: config.parent().unwrap_or(config).to_path_buf(),
+            missing: format!("a valid config.json ({err})"),
+        })?;
+    Ok(json
+        .get("model_type")
+        .and_then(|v| v.as_str())
+        .map(str::to_string))
 }

@@ -132,10 +132,11 @@ impl ModelEntry {
 impl Manifest {
     /// Parses and validates a manifest; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Manifest, StoreError> {
-        let manifest: Manifest = toml::from_str(text).map_err(|err| StoreError::ManifestSyntax {
-            origin: origin.to_string(),
-            message: err.to_string(),
-        })?;
+        let manifest: Manifest =
+            toml::from_str(text).map_err(|err| StoreError::ManifestSyntax {
+                origin: origin.to_string(),
+                message: err.to_string(),
+            })?;
         manifest.validate(origin)?;
         Ok(manifest)
     }
@@ -195,14 +196,21 @@ impl Manifest {
                 return Err(invalid("architecture", "must not be empty".into()));
             }
             if entry.files.is_empty() {
-                return Err(invalid("file", "a model needs at least one [[model.file]]".into()));
+                return Err(invalid(
+                    "file",
+                    "a model needs at least one [[model.file]]".into(),
+                ));
             }
             for file in &entry.files {
                 validate_file(file).map_err(|(field, problem)| invalid(field, problem))?;
             }
             match entry.kind {
                 ModelKind::Llm => {
-                    let ggufs = entry.files.iter().filter(|f| f.name.ends_with(".gguf")).count();
+                    let ggufs = entry
+                        .files
+                        .iter()
+                        .filter(|f| f.name.ends_with(".gguf"))
+                        .count();
                     if ggufs != 1 {
                         return Err(invalid(
                             "file",
@@ -241,14 +249,20 @@ fn validate_file(file: &ModelFile) -> Result<(), (&'static str, String)> {
         ));
     }
     if file.hub.is_none() && file.pypi.is_empty() {
-        return Err(("file", format!("{name} has neither a hub nor a pypi source")));
+        return Err((
+            "file",
+            format!("{name} has neither a hub nor a pypi source"),
+        ));
     }
     if let Some(hub) = &file.hub {
         if hub.repo.split('/').count() != 2 || hub.repo.split('/').any(str::is_empty) {
             return Err(("file.hub.repo", format!("`{}` is not OWNER/NAME", hub.repo)));
         }
         if hub.file.is_empty() || hub.revision.is_empty() {
-            return Err(("file.hub", format!("{name}: file and revision must not be empty")));
+            return Err((
+                "file.hub",
+                format!("{name}: file and revision must not be empty"),
+            ));
         }
     }
     for wheel in &file.pypi {
@@ -277,7 +291,9 @@ pub fn validate_id(id: &str) -> Result<(), StoreError> {
 }
 
 pub(crate) fn is_sha256_hex(s: &str) -> bool {
-    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+    s.len() == 64
+        && s.bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
 /// Where a manifest entry comes from.
@@ -295,7 +311,11 @@ pub struct Catalog {
 
 impl Catalog {
     /// Merges the two manifests; a local entry that reuses a built-in id is an error.
-    pub fn merge(builtin: Manifest, local: Manifest, local_origin: &str) -> Result<Catalog, StoreError> {
+    pub fn merge(
+        builtin: Manifest,
+        local: Manifest,
+        local_origin: &str,
+    ) -> Result<Catalog, StoreError> {
         let mut entries: Vec<_> = builtin
             .models
             .into_iter()
@@ -317,7 +337,10 @@ impl Catalog {
     }
 
     pub fn get(&self, id: &str) -> Option<(&ModelEntry, EntryOrigin)> {
-        self.entries.iter().find(|(m, _)| m.id == id).map(|(m, o)| (m, *o))
+        self.entries
+            .iter()
+            .find(|(m, _)| m.id == id)
+            .map(|(m, o)| (m, *o))
     }
 
     pub fn entries(&self) -> impl Iterator<Item = (&ModelEntry, EntryOrigin)> {
@@ -346,7 +369,10 @@ mod tests {
         }
         let gemma = manifest.get("gemma3-270m").unwrap();
         assert_eq!(gemma.files[0].pypi.len(), 4);
-        assert_eq!(manifest.get("all-minilm-l6-v2").unwrap().kind, ModelKind::Embedder);
+        assert_eq!(
+            manifest.get("all-minilm-l6-v2").unwrap().kind,
+            ModelKind::Embedder
+        );
     }
 
     #[test]
@@ -367,7 +393,10 @@ mod tests {
 
         let text = text.replace("\"ABC\"", &format!("\"{}\"", "0".repeat(64)));
         let manifest = Manifest::parse(&text, "test").unwrap();
-        assert_eq!(manifest.models[0].files[0].hub.as_ref().unwrap().revision, "main");
+        assert_eq!(
+            manifest.models[0].files[0].hub.as_ref().unwrap().revision,
+            "main"
+        );
         assert!(Manifest::parse(&text.replace("x.gguf\"\n", "x.bin\"\n"), "test").is_err());
     }
 

@@ -43,6 +43,8 @@ impl HubSettings {
 pub struct HubDelivery {
     pub sha256: String,
     pub size: u64,
+    /// Whether hf-hub's cache already held the file (nothing was downloaded).
+    pub from_cache: bool,
     /// hf-hub's snapshot entry (a symlink to the blob), for [`evict`].
     cache_entry: PathBuf,
 }
@@ -57,6 +59,35 @@ impl HubDelivery {
     }
 }
 
+/// Fetches `hub` to `dest` and applies `check` (size and sha256). A file that fails the check
+/// is evicted from hf-hub's cache; when it came from the cache rather than the network (the
+/// cached blob was damaged), it is downloaded once more and checked again.
+pub fn fetch_checked(
+    settings: &HubSettings,
+    hub: &HubFile,
+    dest: &Path,
+    show_progress: bool,
+    check: impl Fn(&HubDelivery) -> Result<(), StoreError>,
+) -> Result<HubDelivery, StoreError> {
+    let delivery = fetch(settings, hub, dest, show_progress)?;
+    let Err(err) = check(&delivery) else {
+        return Ok(delivery);
+    };
+    delivery.evict();
+    if !delivery.from_cache {
+        return Err(err);
+    }
+    std::fs::remove_file(dest).map_err(StoreError::io("cannot remove", dest))?;
+    let again = fetch(settings, hub, dest, show_progress)?;
+    match check(&again) {
+        Ok(()) => Ok(again),
+        Err(err) => {
+            again.evict();
+            Err(err)
+        }
+    }
+}
+
 /// Fetches `hub` (from hf-hub's cache if it is there) and places it at `dest`.
 pub fn fetch(
     settings: &HubSettings,
@@ -68,11 +99,13 @@ pub fn fetch(
         repo: hub.repo.clone(),
         file: hub.file.clone(),
         revision: hub.revision.clone(),
-        source: Box::new(source),
+        cause: Box::new(source),
     };
     let repo = Repo::with_revision(hub.repo.clone(), RepoType::Model, hub.revision.clone());
     let cache = Cache::new(settings.cache_dir.clone());
-    let cache_entry = match cache.repo(repo.clone()).get(&hub.file) {
+    let cached = cache.repo(repo.clone()).get(&hub.file);
+    let from_cache = cached.is_some();
+    let cache_entry = match cached {
         Some(cached) => cached,
         None => {
             let mut builder = ApiBuilder::from_cache(cache)
@@ -90,20 +123,31 @@ pub fn fetch(
             result.map_err(hub_error)?
         }
     };
-    let blob = std::fs::canonicalize(&cache_entry).map_err(StoreError::io("cannot resolve", &cache_entry))?;
+    let blob = std::fs::canonicalize(&cache_entry)
+        .map_err(StoreError::io("cannot resolve", &cache_entry))?;
     let (sha256, size) = link_or_copy_hashed(&blob, dest, show_progress)?;
     Ok(HubDelivery {
         sha256,
         size,
+        from_cache,
         cache_entry,
     })
 }
 
 /// Hard-links `src` to `dest` (no second copy on disk) and hashes it; copies while hashing
 /// when a link is impossible (another filesystem).
-fn link_or_copy_hashed(src: &Path, dest: &Path, show_progress: bool) -> Result<(String, u64), StoreError> {
-    let len = std::fs::metadata(src).map_err(StoreError::io("cannot inspect", src))?.len();
-    let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+fn link_or_copy_hashed(
+    src: &Path,
+    dest: &Path,
+    show_progress: bool,
+) -> Result<(String, u64), StoreError> {
+    let len = std::fs::metadata(src)
+        .map_err(StoreError::io("cannot inspect", src))?
+        .len();
+    let name = dest
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let bar = progress::bytes(show_progress, len, format!("verify {name}"));
     let result = if std::fs::hard_link(src, dest).is_ok() {
         sha256_file(dest, &bar)
@@ -111,7 +155,8 @@ fn link_or_copy_hashed(src: &Path, dest: &Path, show_progress: bool) -> Result<(
         let mut input = File::open(src).map_err(StoreError::io("cannot open", src))?;
         let out = File::create(dest).map_err(StoreError::io("cannot create", dest))?;
         let mut out = HashingWriter::new(BufWriter::with_capacity(1 << 20, out));
-        std::io::copy(&mut bar.wrap_read(&mut input), &mut out).map_err(StoreError::io("cannot copy to", dest))?;
+        std::io::copy(&mut bar.wrap_read(&mut input), &mut out)
+            .map_err(StoreError::io("cannot copy to", dest))?;
         out.finish().map_err(StoreError::io("cannot write", dest))
     };
     bar.finish_and_clear();

@@ -56,7 +56,9 @@ pub fn sha256_file(path: &Path, bar: &indicatif::ProgressBar) -> Result<(String,
     let mut buf = vec![0u8; BLOCK];
     let mut size = 0u64;
     loop {
-        let n = file.read(&mut buf).map_err(StoreError::io("cannot read", path))?;
+        let n = file
+            .read(&mut buf)
+            .map_err(StoreError::io("cannot read", path))?;
         if n == 0 {
             break;
         }
@@ -167,7 +169,8 @@ pub fn verify_dir(
                 actual: meta.len(),
             },
             Ok(_) => {
-                let bar = progress::bytes(show_progress, file.size, format!("verify {}", file.name));
+                let bar =
+                    progress::bytes(show_progress, file.size, format!("verify {}", file.name));
                 let (sha, _) = sha256_file(&path, &bar)?;
                 bar.finish_and_clear();
                 if sha == file.sha256 {
@@ -209,6 +212,9 @@ mod tests {
         w.write_all(b"abc").unwrap();
         let (sha, n) = w.finish().unwrap();
         assert_eq!(n, 3);
-        assert_eq!(sha, "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        assert_eq!(
+            sha,
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
     }
 }
