@@ -130,7 +130,7 @@ struct Linear {
     bias: Vec<f32>,
 }
 
-struct Embeddings {
+struct EmbeddingTables {
     word: Matrix,
     position: Matrix,
     /// Row 0 of the token-type table: every text we embed is a single segment.
@@ -152,7 +152,7 @@ struct Layer {
 pub struct BertModel {
     config: BertConfig,
     activation: Activation,
-    embeddings: Embeddings,
+    embeddings: EmbeddingTables,
     layers: Vec<Layer>,
 }
 
@@ -191,7 +191,7 @@ impl BertModel {
             config.type_vocab_size,
             hidden,
         )?;
-        let embeddings = Embeddings {
+        let embeddings = EmbeddingTables {
             word: reader.matrix(
                 "embeddings.word_embeddings.weight",
                 config.vocab_size,

@@ -8,7 +8,7 @@
 
 use super::bert::{BertConfig, BertModel};
 use super::ops::{self, Threads};
-use super::{EmbedError, Embedder};
+use super::{EmbedError, Embedder, Embeddings};
 use rayon::prelude::*;
 use serde::Deserialize;
 use std::ops::Range;
@@ -202,22 +202,12 @@ impl Embedder for BertEmbedder {
         self.model.config().hidden_size
     }
 
-    fn embed(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError> {
+    fn embed_batch(&self, texts: &[&str]) -> Result<Embeddings, EmbedError> {
         let (token_ids, truncated) = self.tokenize(texts)?;
-        if let Some(&first) = truncated.first() {
-            // A warning, not an error: the reference implementation truncates the same way, and
-            // the leading tokens still carry most of a text's meaning. But a caller embedding
-            // long documents should know the tail was not seen.
-            eprintln!(
-                "warning: {} of {} texts exceed {}'s limit of {} tokens and were truncated (first: #{first}, \"{}\")",
-                truncated.len(),
-                texts.len(),
-                self.model_id,
-                self.max_tokens,
-                preview(texts[first]),
-            );
-        }
-        Ok(self.embed_tokens(&token_ids))
+        Ok(Embeddings {
+            vectors: self.embed_tokens(&token_ids),
+            truncated,
+        })
     }
 }
 
@@ -277,15 +267,6 @@ fn pool_rows(states: &[f32], rows: &Range<usize>, hidden: usize, pooling: Poolin
             sum
         }
     }
-}
-
-fn preview(text: &str) -> String {
-    const CHARS: usize = 40;
-    let mut short: String = text.chars().take(CHARS).collect();
-    if text.chars().nth(CHARS).is_some() {
-        short.push('…');
-    }
-    short
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Option<T>, EmbedError> {

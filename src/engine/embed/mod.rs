@@ -27,16 +27,55 @@ pub trait Embedder: Send + Sync {
     /// later run can tell whether they are comparable (e.g. `all-minilm-l6-v2`).
     fn model_id(&self) -> &str;
 
-    /// The length of every vector [`Embedder::embed`] returns.
+    /// The length of every vector the embedder returns.
     fn dim(&self) -> usize;
 
-    /// One unit-length vector per text, in the order given.
-    fn embed(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError>;
+    /// One unit-length vector per text, in the order given, and which texts were too long for
+    /// the model and embedded from their leading part only.
+    fn embed_batch(&self, texts: &[&str]) -> Result<Embeddings, EmbedError>;
+
+    /// One unit-length vector per text, in the order given. Truncated texts are reported on
+    /// stderr; callers that want to report them themselves use [`Embedder::embed_batch`].
+    fn embed(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, EmbedError> {
+        let Embeddings { vectors, truncated } = self.embed_batch(texts)?;
+        if let Some(&first) = truncated.first() {
+            // A warning, not an error: the reference implementation truncates the same way,
+            // and the leading tokens carry most of a text's meaning. But whoever embeds long
+            // documents should know that their tails were not seen.
+            eprintln!(
+                "warning: {} of {} texts exceed the token limit of {} and were truncated to it (first: #{first}, {:?})",
+                truncated.len(),
+                texts.len(),
+                self.model_id(),
+                preview(texts[first]),
+            );
+        }
+        Ok(vectors)
+    }
 
     /// The vector of a single text.
     fn embed_one(&self, text: &str) -> Result<Vec<f32>, EmbedError> {
         Ok(self.embed(&[text])?.remove(0))
     }
+}
+
+/// What [`Embedder::embed_batch`] returns.
+#[derive(Clone, Debug, Default)]
+pub struct Embeddings {
+    /// One vector per input text, in input order.
+    pub vectors: Vec<Vec<f32>>,
+    /// Indexes of the texts that exceeded the model's token limit and were truncated.
+    pub truncated: Vec<usize>,
+}
+
+/// The start of a text, for messages.
+fn preview(text: &str) -> String {
+    const CHARS: usize = 40;
+    let mut short: String = text.chars().take(CHARS).collect();
+    if text.chars().nth(CHARS).is_some() {
+        short.push('…');
+    }
+    short
 }
 
 /// Why a model could not be loaded or a text not embedded.
