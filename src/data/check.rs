@@ -13,7 +13,7 @@
 //!   category; `action_objects` has one entry per action of S and names only nodes; changes
 //!   point at existing steps, sub-steps and nodes; every evaluation video has a gold file;
 //! - requirements: one per evaluation video; roles use known functional classes; their source
-//!   objects are nodes of the gold graph and acceptable for the role;
+//!   objects are nodes of the gold graph that exist at the start and are acceptable for the role;
 //! - lexicon: up to date with the annotations;
 //! - pairs: 6 per evaluation video, unique ids, sound target graphs, stored inclusion ratios and
 //!   feasibility equal to the recomputed ones.
@@ -469,12 +469,20 @@ pub fn check_requirements(
         for (j, name) in role.source_objects.iter().enumerate() {
             let at = format!("/roles/{r}/source_objects/{j}");
             if let Some(gold) = gold {
-                if !gold.initial.has_name(name) {
-                    errors.push(DataError::semantic(
+                match gold.initial.nodes.iter().find(|n| &n.name == name) {
+                    None => errors.push(DataError::semantic(
                         path,
                         &at,
                         format!("`{name}` is not a node of the gold graph"),
-                    ));
+                    )),
+                    // A role is filled by something the space offers, not by what the
+                    // activity makes; name the product's ingredients instead.
+                    Some(node) if !node.exists_initially() => errors.push(DataError::semantic(
+                        path,
+                        &at,
+                        format!("`{name}` is made during the video (to_be_made); a role needs an object that exists at the start"),
+                    )),
+                    Some(_) => {}
                 }
             }
             let admitted = vocabulary

@@ -4,7 +4,8 @@
 //!
 //! For one video it
 //! 1. finds the objects and verbs every step and sub-step text mentions (longest match against
-//!    the vocabulary's surface forms, verbs only on words that are not part of an object name);
+//!    the vocabulary's surface forms; a word that is both is read as a verb at the start of a
+//!    clause and as an object elsewhere);
 //! 2. adds the tools the verbs imply when the text names none of their kind (frying implies a
 //!    frying pan and a stove), preferring an object of the same kind that the video mentions
 //!    elsewhere (a video that fries in a wok gets no extra frying pan);
@@ -14,8 +15,9 @@
 //!    it is usually kept, adding the place (fridge, drawer, counter) as a node when needed;
 //!    "<container> of <ingredient>" becomes a `holds` edge;
 //! 4. walks the sub-steps in time order and records participants, state changes (verb result
-//!    states for ingredients and products, on/off for appliances) and new placements (moving
-//!    verbs with a destination after in/into/to/on/onto, or an implied destination);
+//!    states for the ingredients and products a verb acts on, `used` or `clean` for the tools
+//!    and containers, on/off for appliances) and new placements (moving verbs with a
+//!    destination after in/into/to/on/onto, or an implied destination);
 //! 5. takes each node's final state from the last change.
 
 use crate::data::build::text::{tokens, PhraseIndex};
@@ -45,6 +47,9 @@ const SURFACES: &[&str] = &[
     "appliance/heat/grill",
 ];
 
+/// Verb result states that mean "washed": tools and containers they act on become clean.
+const CLEAN_STATES: &[&str] = &["washed", "clean"];
+
 /// A preposition that says where something goes or comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Preposition {
@@ -52,6 +57,8 @@ enum Preposition {
     Onto,
     To,
     From,
+    /// "with", "using": names an instrument, not a destination.
+    With,
 }
 
 impl Preposition {
@@ -61,6 +68,7 @@ impl Preposition {
             "on" | "onto" | "over" => Preposition::Onto,
             "to" => Preposition::To,
             "from" => Preposition::From,
+            "with" | "using" => Preposition::With,
             _ => return None,
         })
     }
@@ -129,6 +137,25 @@ impl Analysis {
             }
         }
         None
+    }
+
+    /// The objects a verb acts on: those before the first preposition that follows an object
+    /// ("fry onions in the pan" acts on the onions), else all objects.
+    fn direct_objects(&self) -> Vec<usize> {
+        let mut seen = BTreeSet::new();
+        let mut objects = Vec::new();
+        for piece in &self.pieces {
+            match piece {
+                Piece::Object(c) => {
+                    if seen.insert(*c) {
+                        objects.push(*c)
+                    }
+                }
+                Piece::Preposition(_) if !objects.is_empty() => return objects,
+                _ => {}
+            }
+        }
+        objects
     }
 
     /// "<a> of <b>" pairs: a container and what it holds.
@@ -222,10 +249,26 @@ impl<'v> SilverBuilder<'v> {
         let mut pieces = Vec::new();
         let mut at = 0;
         while at < words.len() {
-            if let Some((len, concept)) = self.objects.longest_at(&words, at) {
+            // Step texts are imperatives: at the start of a clause a word that is both a verb
+            // and a noun ("grill", "whisk", "trash", "drink") is the verb.
+            let previous = at.checked_sub(1).map(|i| words[i].as_str());
+            let clause_start = matches!(previous, None | Some("and" | "then"));
+            // After a determiner a verb form is a noun: "the slices of meat".
+            let after_determiner = matches!(previous, Some("the" | "a" | "an" | "some" | "of"));
+            // A participle right before an object is an adjective: "diced golden melon".
+            let verb = self.verbs.longest_at(&words, at).filter(|(len, _)| {
+                let participle = words[at + len - 1].ends_with("ed")
+                    && self.objects.longest_at(&words, at + len).is_some();
+                !after_determiner && !participle
+            });
+            let object = self.objects.longest_at(&words, at);
+            if let (true, Some((len, rule))) = (clause_start, verb) {
+                pieces.push(Piece::Verb(*rule));
+                at += len;
+            } else if let Some((len, concept)) = object {
                 pieces.push(Piece::Object(*concept));
                 at += len;
-            } else if let Some((len, rule)) = self.verbs.longest_at(&words, at) {
+            } else if let Some((len, rule)) = verb {
                 pieces.push(Piece::Verb(*rule));
                 at += len;
             } else {
@@ -255,6 +298,14 @@ impl<'v> SilverBuilder<'v> {
         path.rsplit_once('/').map_or(path.as_str(), |(parent, _)| parent)
     }
 
+    /// The first two class-path segments: `appliance/heat` for `appliance/heat/oven/microwave`.
+    fn family_of(&self, concept: usize) -> &'v str {
+        let path = self.concept(concept).class_path.as_str();
+        path.match_indices('/')
+            .nth(1)
+            .map_or(path, |(end, _)| &path[..end])
+    }
+
     /// The objects a verb implies for a text, resolved against what the video mentions.
     fn implied(&self, rule: &VerbRule, mentioned: &[usize], video_objects: &[usize]) -> Vec<usize> {
         let implied: Vec<usize> = rule
@@ -268,9 +319,13 @@ impl<'v> SilverBuilder<'v> {
                 continue;
             }
             let kind = self.kind_of(wanted);
+            let family = self.family_of(wanted);
             let same_kind = |c: &usize| self.kind_of(*c) == kind && !implied.contains(c);
-            if mentioned.iter().any(same_kind) {
-                continue; // the text names its own tool of this kind ("fry in the wok")
+            let same_family = |c: &usize| self.family_of(*c) == family && !implied.contains(c);
+            if mentioned.iter().any(same_family) {
+                // The text names its own tool of this family ("fry in the wok", "heat water
+                // in the microwave").
+                continue;
             }
             let chosen = if video_objects.contains(&wanted) {
                 wanted
@@ -319,8 +374,10 @@ impl<'v> SilverBuilder<'v> {
                     if creates {
                         created_first.insert(c);
                     }
-                    if let Some((items, _, carrier)) = analysis.direction(&[Preposition::From]) {
-                        if items.contains(&c) && self.can_carry(carrier) {
+                    // "from" attaches to the verb's object: in "scoop rice into a bowl from
+                    // the rice cooker" the rice, not the bowl, comes from the cooker.
+                    if let Some((_, _, carrier)) = analysis.direction(&[Preposition::From]) {
+                        if analysis.direct_objects().contains(&c) && self.can_carry(carrier) {
                             hints.entry(c).or_insert(PlaceHint {
                                 relation: self.relation_for(Preposition::To, carrier),
                                 carrier,
@@ -408,22 +465,37 @@ impl<'v> SilverBuilder<'v> {
             participants.extend(implied.iter().copied().filter(|c| !mentioned.contains(c)));
             let mut next: BTreeMap<usize, String> = BTreeMap::new();
             let mut placements = Vec::new();
+            let acted_on = analysis.direct_objects();
             for v in analysis.verbs() {
                 let rule = self.rule(v);
                 if let Some(result) = rule.result_state.as_deref().filter(|s| !s.is_empty()) {
-                    for &c in &mentioned {
-                        if matches!(
-                            self.category(c),
+                    let cleans = CLEAN_STATES.contains(&result);
+                    for &c in &participants {
+                        match self.category(c) {
                             ObjectCategory::Ingredient | ObjectCategory::Product
-                        ) {
-                            next.insert(c, result.to_string());
+                                if acted_on.contains(&c) =>
+                            {
+                                next.insert(c, result.to_string());
+                            }
+                            // Washing leaves tools clean; any other use leaves them used.
+                            ObjectCategory::Tool | ObjectCategory::Container => {
+                                let state = if cleans { "clean" } else { "used" };
+                                if !(cleans && !mentioned.contains(&c)) {
+                                    next.insert(c, state.to_string());
+                                }
+                            }
+                            _ => {}
                         }
                     }
                 }
                 if let Some(state) = rule.appliance_state.as_deref() {
+                    // A pure switch verb ("turn on") works any appliance; a cooking verb
+                    // ("fry") only the heat source it uses.
+                    let switch_only = rule.result_state.as_deref().is_none_or(str::is_empty);
                     for &c in &participants {
                         if self.category(c) == ObjectCategory::Appliance
-                            && class_covers("appliance/heat", &self.concept(c).class_path)
+                            && (switch_only
+                                || class_covers("appliance/heat", &self.concept(c).class_path))
                         {
                             next.insert(c, state.to_string());
                         }
