@@ -340,7 +340,7 @@ impl Llm {
             }
             let (cache, reused) = self.checkout_cache(&tokens)?;
             let constraint = match &request.options.json_schema {
-                Some(schema) => Some(super::json::compile_json_schema(schema, &self.tokenizer, vocab)?),
+                Some(schema) => Some(super::json::compile_json_schema(schema, &self.tokenizer, &self.stop_tokens, vocab)?),
                 None => None,
             };
             seqs.push(Sequence {
