@@ -97,7 +97,7 @@ impl Validators {
                 path: path.to_path_buf(),
                 line: None,
                 pointer: error.instance_path.to_string(),
-                problem: error.to_string(),
+                problem: problem_text(&error),
             })
             .collect()
     }
@@ -127,6 +127,17 @@ impl Validators {
                 Err(e) => vec![e],
             }
         }
+    }
+}
+
+/// The validator's message, with the full list of allowed values for closed sets (the default
+/// message names only the first two, which hides the fix).
+fn problem_text(error: &jsonschema::ValidationError) -> String {
+    match &error.kind {
+        jsonschema::error::ValidationErrorKind::Enum { options } => {
+            format!("{} is not one of {options}", error.instance)
+        }
+        _ => error.to_string(),
     }
 }
 
