@@ -15,10 +15,9 @@ fn rebuilding_changes_nothing_and_spares_gold_files() {
     std::fs::remove_dir_all(layout.silver_dir()).unwrap();
     std::fs::write(layout.split(), "{}").unwrap();
     let gold = data_support::first_gold(&data);
-    let edited = std::fs::read_to_string(&gold).unwrap().replace(
-        "\"notes\": \"",
-        "\"notes\": \"(edited by a reviewer) ",
-    );
+    let edited = std::fs::read_to_string(&gold)
+        .unwrap()
+        .replace("\"notes\": \"", "\"notes\": \"(edited by a reviewer) ");
     std::fs::write(&gold, &edited).unwrap();
 
     let report = build(&layout, &BuildConfig::default()).unwrap();
@@ -27,7 +26,11 @@ fn rebuilding_changes_nothing_and_spares_gold_files() {
     assert_eq!(report.gold, 100);
     assert_eq!(report.pairs, 600);
     assert!(report.pairs_skipped.is_none());
-    assert_eq!(std::fs::read_to_string(&gold).unwrap(), edited, "build wrote a gold file");
+    assert_eq!(
+        std::fs::read_to_string(&gold).unwrap(),
+        edited,
+        "build wrote a gold file"
+    );
 
     // Everything derived is byte-identical to the committed dataset again.
     let committed = Layout::new(data_support::committed());
@@ -37,12 +40,20 @@ fn rebuilding_changes_nothing_and_spares_gold_files() {
         (layout.lexicon(), committed.lexicon()),
         (layout.pairs(), committed.pairs()),
     ] {
-        assert!(std::fs::read(&ours).unwrap() == std::fs::read(&theirs).unwrap(), "{} differs", ours.display());
+        assert!(
+            std::fs::read(&ours).unwrap() == std::fs::read(&theirs).unwrap(),
+            "{} differs",
+            ours.display()
+        );
     }
     for entry in std::fs::read_dir(committed.silver_dir()).unwrap() {
         let path = entry.unwrap().path();
         let ours = layout.silver_dir().join(path.file_name().unwrap());
-        assert!(std::fs::read(&ours).unwrap() == std::fs::read(&path).unwrap(), "{} differs", ours.display());
+        assert!(
+            std::fs::read(&ours).unwrap() == std::fs::read(&path).unwrap(),
+            "{} differs",
+            ours.display()
+        );
     }
     // A second build has nothing to do.
     let again = build(&layout, &BuildConfig::default()).unwrap();

@@ -11,7 +11,10 @@ use retask::data::{check::check_dataset, Dataset, Tier};
 #[test]
 fn committed_schemas_match_the_rust_types() {
     let stale = stale_schemas(&Layout::new(data_support::committed()));
-    assert!(stale.is_empty(), "regenerate with `retask data build`: {stale:?}");
+    assert!(
+        stale.is_empty(),
+        "regenerate with `retask data build`: {stale:?}"
+    );
 }
 
 #[test]
@@ -32,16 +35,28 @@ fn the_dataset_has_the_promised_shape() {
     assert_eq!(data.split.eval.len(), 100);
     assert_eq!(data.split.retrieval.len(), 34);
     assert_eq!(data.silver.len(), 134);
-    assert!(data.gold.values().all(|g| g.tier == Tier::Gold && g.notes.is_some()));
+    assert!(data
+        .gold
+        .values()
+        .all(|g| g.tier == Tier::Gold && g.notes.is_some()));
     for id in &data.split.eval {
         assert!(data.gold.contains_key(id), "no gold for {id}");
-        assert!(data.requirements.contains_key(id), "no requirements for {id}");
+        assert!(
+            data.requirements.contains_key(id),
+            "no requirements for {id}"
+        );
         assert_eq!(data.pairs_of(id).count(), 6);
         // every object S mentions is in the initial graph
         let gold = &data.gold[id];
-        assert_eq!(gold.action_objects.len(), data.record(id).unwrap().actions().len());
+        assert_eq!(
+            gold.action_objects.len(),
+            data.record(id).unwrap().actions().len()
+        );
         for object in gold.sequence_object_ids() {
-            assert!(gold.initial.node(object).is_some(), "{id}: {object} missing from G");
+            assert!(
+                gold.initial.node(object).is_some(),
+                "{id}: {object} missing from G"
+            );
         }
     }
     assert_eq!(data.pairs.len(), 600);
@@ -54,7 +69,10 @@ fn the_dataset_has_the_promised_shape() {
 #[test]
 fn action_sequences_follow_the_documented_definition() {
     let data = Dataset::load_default().unwrap();
-    let lengths: Vec<f64> = data.eval_records().map(|r| r.actions().len() as f64).collect();
+    let lengths: Vec<f64> = data
+        .eval_records()
+        .map(|r| r.actions().len() as f64)
+        .collect();
     assert!(lengths.iter().all(|&n| (2.0..=40.0).contains(&n)));
     for record in &data.records {
         let actions = record.actions();
@@ -67,7 +85,10 @@ fn action_sequences_follow_the_documented_definition() {
         }
         for action in &actions {
             for &s in &action.steps {
-                assert_ne!(record.steps[s].relevance, retask::data::Relevance::Irrelevant);
+                assert_ne!(
+                    record.steps[s].relevance,
+                    retask::data::Relevance::Irrelevant
+                );
             }
         }
     }

@@ -25,9 +25,15 @@ fn problems_after(corrupt: impl FnOnce(&mut Value)) -> (Vec<String>, String) {
 
 fn assert_reported(problems: &[String], file: &str, pointer: &str, words: &[&str]) {
     let hit = problems.iter().any(|p| {
-        p.contains(file) && p.contains(&format!("at {pointer}:")) && words.iter().all(|w| p.contains(w))
+        p.contains(file)
+            && p.contains(&format!("at {pointer}:"))
+            && words.iter().all(|w| p.contains(w))
     });
-    assert!(hit, "expected {file} at {pointer} with {words:?}, got:\n{}", problems.join("\n"));
+    assert!(
+        hit,
+        "expected {file} at {pointer} with {words:?}, got:\n{}",
+        problems.join("\n")
+    );
 }
 
 fn node(value: &mut Value, i: usize) -> &mut serde_json::Map<String, Value> {
@@ -39,7 +45,12 @@ fn a_node_without_an_id_is_rejected() {
     let (problems, file) = problems_after(|v| {
         node(v, 0).remove("id");
     });
-    assert_reported(&problems, &file, "/initial/nodes/0", &["\"id\"", "required"]);
+    assert_reported(
+        &problems,
+        &file,
+        "/initial/nodes/0",
+        &["\"id\"", "required"],
+    );
 }
 
 #[test]
@@ -56,7 +67,12 @@ fn a_dangling_edge_is_rejected() {
     let (problems, file) = problems_after(|v| {
         v["initial"]["edges"][0]["to"] = Value::from("no_such_node");
     });
-    assert_reported(&problems, &file, "/initial/edges/0/to", &["dangling edge", "no_such_node"]);
+    assert_reported(
+        &problems,
+        &file,
+        "/initial/edges/0/to",
+        &["dangling edge", "no_such_node"],
+    );
 }
 
 #[test]
@@ -65,7 +81,12 @@ fn a_duplicate_id_is_rejected() {
         let first_id = v["initial"]["nodes"][0]["id"].clone();
         node(v, 1).insert("id".into(), first_id.clone());
     });
-    assert_reported(&problems, &file, "/initial/nodes/1/id", &["duplicate id", "/nodes/0"]);
+    assert_reported(
+        &problems,
+        &file,
+        "/initial/nodes/1/id",
+        &["duplicate id", "/nodes/0"],
+    );
 }
 
 #[test]
@@ -73,7 +94,12 @@ fn an_unknown_category_is_rejected() {
     let (problems, file) = problems_after(|v| {
         node(v, 0).insert("category".into(), Value::from("vegetable"));
     });
-    assert_reported(&problems, &file, "/initial/nodes/0/category", &["\"vegetable\"", "\"ingredient\"", "\"other\""]);
+    assert_reported(
+        &problems,
+        &file,
+        "/initial/nodes/0/category",
+        &["\"vegetable\"", "\"ingredient\"", "\"other\""],
+    );
 }
 
 #[test]
@@ -81,7 +107,12 @@ fn an_action_object_missing_from_the_graph_is_rejected() {
     let (problems, file) = problems_after(|v| {
         v["action_objects"][0] = serde_json::json!(["phantom_object"]);
     });
-    assert_reported(&problems, &file, "/action_objects/0/0", &["phantom_object", "every object of S must be in G"]);
+    assert_reported(
+        &problems,
+        &file,
+        "/action_objects/0/0",
+        &["phantom_object", "every object of S must be in G"],
+    );
 }
 
 #[test]
@@ -100,11 +131,18 @@ fn the_cli_exits_non_zero_and_names_the_problem() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     let name = file.file_name().unwrap().to_string_lossy();
-    assert!(stderr.contains(&*name) && stderr.contains("/initial/edges/0/from"), "{stderr}");
+    assert!(
+        stderr.contains(&*name) && stderr.contains("/initial/edges/0/from"),
+        "{stderr}"
+    );
     let clean = Command::new(env!("CARGO_BIN_EXE_retask"))
         .args(["data", "check", "--dir"])
         .arg(Path::new(&data_support::committed()))
         .output()
         .unwrap();
-    assert!(clean.status.success(), "{}", String::from_utf8_lossy(&clean.stderr));
+    assert!(
+        clean.status.success(),
+        "{}",
+        String::from_utf8_lossy(&clean.stderr)
+    );
 }

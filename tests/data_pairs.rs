@@ -14,9 +14,16 @@ fn augmentation_is_deterministic_and_the_committed_pairs_are_current() {
     let data = Dataset::load_default().unwrap();
     let first = to_jsonl(&derive_pairs(&data, DEFAULT_PAIRS_SEED).unwrap());
     let second = to_jsonl(&derive_pairs(&data, DEFAULT_PAIRS_SEED).unwrap());
-    assert_eq!(first.as_bytes(), second.as_bytes(), "same seed, different bytes");
+    assert_eq!(
+        first.as_bytes(),
+        second.as_bytes(),
+        "same seed, different bytes"
+    );
     let committed = std::fs::read_to_string(data.layout.pairs()).unwrap();
-    assert!(first == committed, "data/pairs.jsonl is stale; run `retask data build`");
+    assert!(
+        first == committed,
+        "data/pairs.jsonl is stale; run `retask data build`"
+    );
     let other = to_jsonl(&derive_pairs(&data, DEFAULT_PAIRS_SEED + 1).unwrap());
     assert_ne!(first, other, "the seed must change the sampling");
 }
@@ -45,7 +52,11 @@ fn stored_inclusion_ratios_match_the_target_scenes() {
             wanted.iter().filter(|n| names.contains(*n)).count() as f64 / wanted.len() as f64
         };
         let stored = pair["inclusion_ratio"].as_f64().unwrap();
-        assert!((stored - recomputed).abs() < 1e-12, "{}: {stored} vs {recomputed}", pair["pair_id"]);
+        assert!(
+            (stored - recomputed).abs() < 1e-12,
+            "{}: {stored} vs {recomputed}",
+            pair["pair_id"]
+        );
         checked += 1;
     }
     assert_eq!(checked, 600);
@@ -57,8 +68,12 @@ fn mean_inclusion_increases_with_the_level() {
     let means: Vec<f64> = LEVELS
         .iter()
         .map(|&level| {
-            let at: Vec<f64> =
-                data.pairs.iter().filter(|p| p.level == level).map(|p| p.inclusion_ratio).collect();
+            let at: Vec<f64> = data
+                .pairs
+                .iter()
+                .filter(|p| p.level == level)
+                .map(|p| p.inclusion_ratio)
+                .collect();
             assert_eq!(at.len(), 100);
             at.iter().sum::<f64>() / at.len() as f64
         })
@@ -66,11 +81,17 @@ fn mean_inclusion_increases_with_the_level() {
     for pair in means.windows(2) {
         assert!(pair[0] < pair[1], "level means not increasing: {means:?}");
     }
-    assert!((means[5] - 1.0).abs() < 1e-12, "all source objects are back at 100%");
+    assert!(
+        (means[5] - 1.0).abs() < 1e-12,
+        "all source objects are back at 100%"
+    );
     // Per source video too: levels add objects, so no video loses inclusion.
     for id in &data.split.eval {
         let ratios: Vec<f64> = data.pairs_of(id).map(|p| p.inclusion_ratio).collect();
-        assert!(ratios.windows(2).all(|w| w[0] <= w[1] + 1e-12), "{id}: {ratios:?}");
+        assert!(
+            ratios.windows(2).all(|w| w[0] <= w[1] + 1e-12),
+            "{id}: {ratios:?}"
+        );
     }
 }
 
@@ -81,12 +102,21 @@ fn pairs_follow_the_paper_recipe() {
         assert_ne!(pair.source_video, pair.target_base_video);
         assert_eq!(pair.sampled_objects.len(), 30 + 10 + 2, "{}", pair.pair_id);
         let expected = (usize::from(pair.level) * pair.source_objects.len() + 50) / 100;
-        assert_eq!(pair.added_source_objects.len(), expected, "{}", pair.pair_id);
+        assert_eq!(
+            pair.added_source_objects.len(),
+            expected,
+            "{}",
+            pair.pair_id
+        );
         assert!(pair.target_scene.problems().is_empty(), "{}", pair.pair_id);
         // feasibility is what the requirements say about the stored scene
         let req = &data.requirements[&pair.source_video];
         let unmet = req.unmet_roles(&pair.target_scene, &data.lexicon, &data.substitutions);
         assert_eq!(pair.feasible, unmet.is_empty(), "{}", pair.pair_id);
     }
-    assert!(data.pairs.iter().filter(|p| p.level == 100).all(|p| p.feasible));
+    assert!(data
+        .pairs
+        .iter()
+        .filter(|p| p.level == 100)
+        .all(|p| p.feasible));
 }

@@ -115,7 +115,11 @@ pub fn check_semantics(dataset: &Dataset) -> Vec<DataError> {
     let layout = &dataset.layout;
     let mut errors = Vec::new();
     errors.extend(check_records(&dataset.records, &layout.records()));
-    errors.extend(check_split(&dataset.split, &dataset.records, &layout.split()));
+    errors.extend(check_split(
+        &dataset.split,
+        &dataset.records,
+        &layout.split(),
+    ));
     if let Err(DataError::Invalid { errors: e }) =
         validate_vocabulary(&dataset.vocabulary, &layout.vocabulary())
     {
@@ -218,7 +222,10 @@ fn check_records(records: &[GoalStepRecord], path: &Path) -> Vec<DataError> {
                 DataError::semantic(
                     path,
                     "/video_id",
-                    format!("duplicate video id `{}` (first on line {first})", record.video_id),
+                    format!(
+                        "duplicate video id `{}` (first on line {first})",
+                        record.video_id
+                    ),
                 )
                 .at_line(i + 1),
             );
@@ -236,7 +243,10 @@ fn check_split(split: &Split, records: &[GoalStepRecord], path: &Path) -> Vec<Da
         errors.push(DataError::semantic(
             path,
             "/eval",
-            format!("{} evaluation videos; the benchmark has 100", split.eval.len()),
+            format!(
+                "{} evaluation videos; the benchmark has 100",
+                split.eval.len()
+            ),
         ));
     }
     for (field, list) in [("eval", &split.eval), ("retrieval", &split.retrieval)] {
@@ -333,7 +343,12 @@ pub fn check_annotation(
         ));
         return errors;
     };
-    let ids: BTreeSet<&str> = annotation.initial.nodes.iter().map(|n| n.id.as_str()).collect();
+    let ids: BTreeSet<&str> = annotation
+        .initial
+        .nodes
+        .iter()
+        .map(|n| n.id.as_str())
+        .collect();
     for (i, node) in annotation.initial.nodes.iter().enumerate() {
         match vocabulary.concept(&node.name) {
             None => errors.push(DataError::semantic(
@@ -440,7 +455,11 @@ pub fn check_requirements(
 ) -> Vec<DataError> {
     let mut errors = Vec::new();
     if requirements.roles.is_empty() {
-        errors.push(DataError::semantic(path, "/roles", "at least one role is required"));
+        errors.push(DataError::semantic(
+            path,
+            "/roles",
+            "at least one role is required",
+        ));
     }
     for (r, role) in requirements.roles.iter().enumerate() {
         let classes: Vec<_> = role
@@ -515,20 +534,35 @@ fn check_pairs(dataset: &Dataset) -> Vec<DataError> {
         if let Some(first) = seen.insert(pair.pair_id.as_str(), line) {
             errors.push(err(
                 "/pair_id",
-                format!("duplicate pair id `{}` (first on line {first})", pair.pair_id),
+                format!(
+                    "duplicate pair id `{}` (first on line {first})",
+                    pair.pair_id
+                ),
             ));
         }
         if pair.pair_id != EvalPair::id_for(&pair.source_video, pair.level) {
-            errors.push(err("/pair_id", format!("expected `{}`", EvalPair::id_for(&pair.source_video, pair.level))));
+            errors.push(err(
+                "/pair_id",
+                format!(
+                    "expected `{}`",
+                    EvalPair::id_for(&pair.source_video, pair.level)
+                ),
+            ));
         }
         if !LEVELS.contains(&pair.level) {
-            errors.push(err("/level", format!("{} is not one of {LEVELS:?}", pair.level)));
+            errors.push(err(
+                "/level",
+                format!("{} is not one of {LEVELS:?}", pair.level),
+            ));
         }
         if !dataset.split.is_eval(&pair.source_video) {
             errors.push(err("/source_video", "not an evaluation video".into()));
         }
         if pair.target_base_video == pair.source_video {
-            errors.push(err("/target_base_video", "the target must be a different kitchen".into()));
+            errors.push(err(
+                "/target_base_video",
+                "the target must be a different kitchen".into(),
+            ));
         }
         errors.extend(
             graph_errors(&pair.target_scene, &path, "/target_scene")
@@ -539,29 +573,47 @@ fn check_pairs(dataset: &Dataset) -> Vec<DataError> {
         if (recomputed - pair.inclusion_ratio).abs() > 1e-9 {
             errors.push(err(
                 "/inclusion_ratio",
-                format!("stored {} but the target scene gives {recomputed}", pair.inclusion_ratio),
+                format!(
+                    "stored {} but the target scene gives {recomputed}",
+                    pair.inclusion_ratio
+                ),
             ));
         }
         if let Some(req) = dataset.requirements.get(&pair.source_video) {
             let unmet: Vec<&str> =
                 req.unmet_roles(&pair.target_scene, &dataset.lexicon, &dataset.substitutions);
-            if unmet != pair.unmet_roles.iter().map(String::as_str).collect::<Vec<_>>()
+            if unmet
+                != pair
+                    .unmet_roles
+                    .iter()
+                    .map(String::as_str)
+                    .collect::<Vec<_>>()
                 || pair.feasible != unmet.is_empty()
             {
                 errors.push(err(
                     "/feasible",
-                    format!("stored feasible={} unmet={:?}, recomputed unmet={unmet:?}", pair.feasible, pair.unmet_roles),
+                    format!(
+                        "stored feasible={} unmet={:?}, recomputed unmet={unmet:?}",
+                        pair.feasible, pair.unmet_roles
+                    ),
                 ));
             }
         }
     }
     for id in &dataset.split.eval {
-        let n = dataset.pairs.iter().filter(|p| &p.source_video == id).count();
+        let n = dataset
+            .pairs
+            .iter()
+            .filter(|p| &p.source_video == id)
+            .count();
         if n != LEVELS.len() {
             errors.push(DataError::semantic(
                 &path,
                 "",
-                format!("evaluation video `{id}` has {n} pairs, expected {}", LEVELS.len()),
+                format!(
+                    "evaluation video `{id}` has {n} pairs, expected {}",
+                    LEVELS.len()
+                ),
             ));
         }
     }

@@ -76,7 +76,9 @@ impl Dataset {
 
     /// The best annotation of a video: gold when there is one, else silver.
     pub fn spatial(&self, video_id: &str) -> Option<&SpatialAnnotation> {
-        self.gold.get(video_id).or_else(|| self.silver.get(video_id))
+        self.gold
+            .get(video_id)
+            .or_else(|| self.silver.get(video_id))
     }
 
     /// The evaluation records, in split order.
@@ -91,7 +93,9 @@ impl Dataset {
 
     /// The six pairs of one source video, by level.
     pub fn pairs_of<'a>(&'a self, video_id: &'a str) -> impl Iterator<Item = &'a EvalPair> {
-        self.pairs.iter().filter(move |p| p.source_video == video_id)
+        self.pairs
+            .iter()
+            .filter(move |p| p.source_video == video_id)
     }
 
     /// The annotation each video is used with: gold where there is one, else silver.

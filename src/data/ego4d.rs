@@ -58,7 +58,11 @@ pub struct ConversionReport {
     pub missing_relevance: usize,
 }
 
-fn relevance(path: &Path, value: Option<&str>, report: &mut ConversionReport) -> Result<Relevance, DataError> {
+fn relevance(
+    path: &Path,
+    value: Option<&str>,
+    report: &mut ConversionReport,
+) -> Result<Relevance, DataError> {
     Ok(match value {
         Some("essential") => Relevance::Essential,
         Some("optional") => Relevance::Optional,

@@ -85,7 +85,8 @@ impl Layout {
         self.root.join("sources/ego4d-goalstep/goalstep_valid.json")
     }
     pub fn video_groups_source(&self) -> PathBuf {
-        self.root.join("sources/ego4d-goalstep/goalstep_video_groups.tsv")
+        self.root
+            .join("sources/ego4d-goalstep/goalstep_video_groups.tsv")
     }
     pub fn synsets_source(&self) -> PathBuf {
         self.root.join("sources/behavior-bddl/synsets.csv")
@@ -161,7 +162,9 @@ pub fn json_files_in(dir: &Path) -> Result<Vec<PathBuf>, crate::data::DataError>
     let entries = std::fs::read_dir(dir).map_err(|e| crate::data::DataError::io(dir, e))?;
     let mut files = Vec::new();
     for entry in entries {
-        let path = entry.map_err(|e| crate::data::DataError::io(dir, e))?.path();
+        let path = entry
+            .map_err(|e| crate::data::DataError::io(dir, e))?
+            .path();
         if path.extension().is_some_and(|x| x == "json") {
             files.push(path);
         }

@@ -53,7 +53,10 @@ pub fn inclusion_ratio(sequence_objects: &[String], scene: &SceneGraph) -> f64 {
     if sequence_objects.is_empty() {
         return 1.0;
     }
-    let present = sequence_objects.iter().filter(|n| scene.has_name(n)).count();
+    let present = sequence_objects
+        .iter()
+        .filter(|n| scene.has_name(n))
+        .count();
     present as f64 / sequence_objects.len() as f64
 }
 

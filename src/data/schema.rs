@@ -45,7 +45,10 @@ pub fn render_schema(kind: FileKind) -> String {
 pub fn write_schemas(layout: &Layout) -> Result<usize, DataError> {
     let mut changed = 0;
     for kind in FileKind::ALL {
-        changed += usize::from(write_if_changed(&layout.schema(kind), &render_schema(kind))?);
+        changed += usize::from(write_if_changed(
+            &layout.schema(kind),
+            &render_schema(kind),
+        )?);
     }
     Ok(changed)
 }

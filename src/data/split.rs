@@ -22,6 +22,8 @@ pub struct Split {
 
 impl Split {
     pub fn is_eval(&self, video_id: &str) -> bool {
-        self.eval.binary_search_by(|v| v.as_str().cmp(video_id)).is_ok()
+        self.eval
+            .binary_search_by(|v| v.as_str().cmp(video_id))
+            .is_ok()
     }
 }

@@ -106,11 +106,21 @@ pub fn histogram(values: &[f64], edges: &[f64]) -> Vec<usize> {
 }
 
 fn bar(count: usize, max: usize) -> String {
-    let width = if max == 0 { 0 } else { (count * 40).div_ceil(max) };
+    let width = if max == 0 {
+        0
+    } else {
+        (count * 40).div_ceil(max)
+    };
     "#".repeat(width)
 }
 
-fn render_histogram(out: &mut String, title: &str, values: &[f64], edges: &[f64], labels: &[String]) {
+fn render_histogram(
+    out: &mut String,
+    title: &str,
+    values: &[f64],
+    edges: &[f64],
+    labels: &[String],
+) {
     let counts = histogram(values, edges);
     let max = counts.iter().copied().max().unwrap_or(0);
     let _ = writeln!(out, "{title}");
@@ -127,16 +137,27 @@ pub fn render_stats(dataset: &Dataset) -> String {
     let retrieval: Vec<&GoalStepRecord> = dataset.retrieval_records().collect();
 
     // Table I.
-    let _ = writeln!(out, "Scenario counts (overlap allowed) and hours of video, like the paper's Table I");
+    let _ = writeln!(
+        out,
+        "Scenario counts (overlap allowed) and hours of video, like the paper's Table I"
+    );
     let mut header = format!("  {:<12}", "Split");
     for s in SCENARIOS {
         let _ = write!(header, " {:>9}", s.name);
     }
     let _ = writeln!(out, "{header} {:>7} {:>11}", "Videos", "Total time");
-    for (name, records) in [("All data", &all), ("Evaluation", &eval), ("Retrieval", &retrieval)] {
+    for (name, records) in [
+        ("All data", &all),
+        ("Evaluation", &eval),
+        ("Retrieval", &retrieval),
+    ] {
         let mut row = format!("  {name:<12}");
         for s in SCENARIOS {
-            let _ = write!(row, " {:>9}", records.iter().filter(|r| s.covers(r)).count());
+            let _ = write!(
+                row,
+                " {:>9}",
+                records.iter().filter(|r| s.covers(r)).count()
+            );
         }
         let hours: f64 = records.iter().map(|r| r.duration_seconds()).sum::<f64>() / 3600.0;
         let _ = writeln!(out, "{row} {:>7} {:>8.1} h", records.len(), hours);
@@ -144,15 +165,26 @@ pub fn render_stats(dataset: &Dataset) -> String {
     let _ = writeln!(out, "  (paper: all 166 cooking / 32 baking / 28 laundry / 9 talking / 5 eating, 44.0 h; evaluation 83 / 6 / 9 / 8 / 2, 22.6 h)");
 
     // Length of S.
-    let _ = writeln!(out, "\nLength of the action sequence S (actions): mean (sd) [min..max]");
-    for (name, records) in [("All data", &all), ("Evaluation", &eval), ("Retrieval", &retrieval)] {
+    let _ = writeln!(
+        out,
+        "\nLength of the action sequence S (actions): mean (sd) [min..max]"
+    );
+    for (name, records) in [
+        ("All data", &all),
+        ("Evaluation", &eval),
+        ("Retrieval", &retrieval),
+    ] {
         let lengths: Vec<f64> = records.iter().map(|r| r.actions().len() as f64).collect();
         let (mean, sd) = mean_sd(&lengths);
         let min = lengths.iter().copied().fold(f64::INFINITY, f64::min);
         let max = lengths.iter().copied().fold(0.0, f64::max);
         let _ = writeln!(out, "  {name:<12} {mean:>5.1} ({sd:.1}) [{min}..{max}]");
     }
-    let _ = writeln!(out, "  {:<12} {PAPER_S_MEAN:>5.1} ({PAPER_S_SD:.1})  source sequences of successful pairs", "Paper");
+    let _ = writeln!(
+        out,
+        "  {:<12} {PAPER_S_MEAN:>5.1} ({PAPER_S_SD:.1})  source sequences of successful pairs",
+        "Paper"
+    );
     let steps: Vec<f64> = all.iter().map(|r| r.steps.len() as f64).collect();
     let substeps: Vec<f64> = all
         .iter()
@@ -160,7 +192,10 @@ pub fn render_stats(dataset: &Dataset) -> String {
         .collect();
     let (ms, ss) = mean_sd(&steps);
     let (mu, su) = mean_sd(&substeps);
-    let _ = writeln!(out, "  (raw steps per video {ms:.1} ({ss:.1}); sub-steps per video {mu:.1} ({su:.1}))");
+    let _ = writeln!(
+        out,
+        "  (raw steps per video {ms:.1} ({ss:.1}); sub-steps per video {mu:.1} ({su:.1}))"
+    );
 
     // Spatial annotations.
     let _ = writeln!(
@@ -168,7 +203,12 @@ pub fn render_stats(dataset: &Dataset) -> String {
         "\nSpatial annotations: {} silver, {} gold ({} of {} evaluation videos)",
         dataset.silver.len(),
         dataset.gold.len(),
-        dataset.split.eval.iter().filter(|id| dataset.gold.contains_key(*id)).count(),
+        dataset
+            .split
+            .eval
+            .iter()
+            .filter(|id| dataset.gold.contains_key(*id))
+            .count(),
         dataset.split.eval.len()
     );
     let object_counts = |ids: &[&GoalStepRecord]| -> Vec<f64> {
@@ -177,7 +217,10 @@ pub fn render_stats(dataset: &Dataset) -> String {
             .map(|a| a.initial.nodes.len() as f64)
             .collect()
     };
-    let edges: Vec<f64> = (0..=10).map(|i| f64::from(i) * 10.0).chain([1000.0]).collect();
+    let edges: Vec<f64> = (0..=10)
+        .map(|i| f64::from(i) * 10.0)
+        .chain([1000.0])
+        .collect();
     let labels: Vec<String> = (0..10)
         .map(|i| format!("{}-{}", i * 10, i * 10 + 9))
         .chain(["100+".to_string()])
@@ -193,7 +236,11 @@ pub fn render_stats(dataset: &Dataset) -> String {
             &labels,
         );
     }
-    let _ = writeln!(out, "Lexicon: {} object kinds", dataset.lexicon.entries.len());
+    let _ = writeln!(
+        out,
+        "Lexicon: {} object kinds",
+        dataset.lexicon.entries.len()
+    );
     for category in crate::data::scene::ObjectCategory::ALL {
         let n = dataset.lexicon.of_category(category).count();
         let _ = writeln!(out, "  {:<11} {n:>4}", category.as_str());
@@ -203,10 +250,17 @@ pub fn render_stats(dataset: &Dataset) -> String {
     let pairs = &dataset.pairs;
     let _ = writeln!(out, "\nEvaluation pairs: {}", pairs.len());
     if !pairs.is_empty() {
-        let target_sizes: Vec<f64> = pairs.iter().map(|p| p.target_scene.nodes.len() as f64).collect();
+        let target_sizes: Vec<f64> = pairs
+            .iter()
+            .map(|p| p.target_scene.nodes.len() as f64)
+            .collect();
         let (tm, ts) = mean_sd(&target_sizes);
         let _ = writeln!(out, "  objects per target scene: mean {tm:.1} (sd {ts:.1})");
-        let _ = writeln!(out, "  {:>6} {:>6} {:>15} {:>9}", "level", "pairs", "inclusion mean", "feasible");
+        let _ = writeln!(
+            out,
+            "  {:>6} {:>6} {:>15} {:>9}",
+            "level", "pairs", "inclusion mean", "feasible"
+        );
         for level in LEVELS {
             let at: Vec<_> = pairs.iter().filter(|p| p.level == level).collect();
             let ratios: Vec<f64> = at.iter().map(|p| p.inclusion_ratio).collect();
@@ -241,7 +295,13 @@ pub fn render_stats(dataset: &Dataset) -> String {
         let labels: Vec<String> = (0..10)
             .map(|i| format!("{:.1}-{:.1}", f64::from(i) / 10.0, f64::from(i + 1) / 10.0))
             .collect();
-        render_histogram(&mut out, "Inclusion ratio, all pairs", &ratios, &edges, &labels);
+        render_histogram(
+            &mut out,
+            "Inclusion ratio, all pairs",
+            &ratios,
+            &edges,
+            &labels,
+        );
     }
     out
 }

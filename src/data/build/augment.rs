@@ -26,7 +26,9 @@ use crate::data::pairs::{
     inclusion_ratio, EvalPair, LEVELS, SAMPLED_FURNITURE, SAMPLED_INGREDIENTS, SAMPLED_TOOLS,
 };
 use crate::data::requirements::TaskRequirements;
-use crate::data::scene::{Edge, ObjectCategory, ObjectNode, Relation, SceneGraph, SpatialAnnotation};
+use crate::data::scene::{
+    Edge, ObjectCategory, ObjectNode, Relation, SceneGraph, SpatialAnnotation,
+};
 use crate::data::substitution::SubstitutionKnowledge;
 use crate::data::vocabulary::ObjectVocabulary;
 use rand::seq::SliceRandom;
@@ -268,7 +270,11 @@ fn free_id(scene: &SceneGraph, name: &str) -> String {
 
 /// The id of a node named `name`, if the scene has one.
 fn id_of<'s>(scene: &'s SceneGraph, name: &str) -> Option<&'s str> {
-    scene.nodes.iter().find(|n| n.name == name).map(|n| n.id.as_str())
+    scene
+        .nodes
+        .iter()
+        .find(|n| n.name == name)
+        .map(|n| n.id.as_str())
 }
 
 /// A surface to put things on when their usual place is missing: the counter, else any

@@ -26,8 +26,9 @@ impl Synsets {
         let (Some(from), Some(to)) = (first_property, last_property) else {
             return Err(DataError::Source {
                 path: path.to_path_buf(),
-                problem: "header lacks `is_custom` or `objectType`; is this BEHAVIOR-1K synsets.csv?"
-                    .into(),
+                problem:
+                    "header lacks `is_custom` or `objectType`; is this BEHAVIOR-1K synsets.csv?"
+                        .into(),
             });
         };
         let mut properties = BTreeMap::new();
@@ -89,9 +90,7 @@ pub fn compile_lexicon<'a>(
                 "object `{name}` occurs in a scene graph but is not a vocabulary concept; add it"
             ),
         })?;
-        let category = concept
-            .category()
-            .unwrap_or(ObjectCategory::Other);
+        let category = concept.category().unwrap_or(ObjectCategory::Other);
         let properties = concept
             .synset
             .as_deref()

@@ -94,18 +94,22 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
     report.missing_relevance = conversion.missing_relevance;
     let mut files_changed = usize::from(write_if_changed(&layout.records(), &to_jsonl(&records))?);
 
-    let split = split::draw_split(&records, config.split_seed).ok_or_else(|| DataError::Source {
-        path: layout.goalstep_source(),
-        problem: format!(
-            "fewer than {} records have {}..={} actions; cannot draw the evaluation split",
-            split::EVAL_SIZE,
-            split::MIN_ACTIONS,
-            split::MAX_ACTIONS
-        ),
-    })?;
+    let split =
+        split::draw_split(&records, config.split_seed).ok_or_else(|| DataError::Source {
+            path: layout.goalstep_source(),
+            problem: format!(
+                "fewer than {} records have {}..={} actions; cannot draw the evaluation split",
+                split::EVAL_SIZE,
+                split::MIN_ACTIONS,
+                split::MAX_ACTIONS
+            ),
+        })?;
     report.eval_videos = split.eval.len();
     report.retrieval_videos = split.retrieval.len();
-    files_changed += usize::from(write_if_changed(&layout.split(), &to_compact_pretty(&split))?);
+    files_changed += usize::from(write_if_changed(
+        &layout.split(),
+        &to_compact_pretty(&split),
+    )?);
 
     let vocabulary: ObjectVocabulary = read_json(&layout.vocabulary())?;
     let builder = SilverBuilder::new(&vocabulary, &layout.vocabulary())?;
@@ -121,7 +125,10 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
     report.silver = silver.len();
     // Silver files of videos that are no longer records would be stale.
     for path in json_files_in(&layout.silver_dir())? {
-        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default();
         if !silver.contains_key(stem) {
             std::fs::remove_file(&path).map_err(|e| DataError::io(&path, e))?;
             files_changed += 1;
@@ -129,9 +136,15 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
     }
 
     let gold: BTreeMap<String, SpatialAnnotation> =
-        load_keyed(&layout.gold_dir(), |a: &SpatialAnnotation| a.video_id.clone())?;
+        load_keyed(&layout.gold_dir(), |a: &SpatialAnnotation| {
+            a.video_id.clone()
+        })?;
     if let Some((id, _)) = gold.iter().find(|(_, a)| a.tier != Tier::Gold) {
-        return Err(DataError::semantic(layout.gold(id), "/tier", "a gold file must say tier gold"));
+        return Err(DataError::semantic(
+            layout.gold(id),
+            "/tier",
+            "a gold file must say tier gold",
+        ));
     }
     report.gold = gold.len();
     let annotations = best_annotations(&silver, &gold);
@@ -139,10 +152,15 @@ pub fn build(layout: &Layout, config: &BuildConfig) -> Result<BuildReport, DataE
     let synsets = Synsets::read(&layout.synsets_source())?;
     let lexicon = compile_lexicon(annotations.values().copied(), &vocabulary, &synsets)?;
     report.lexicon_entries = lexicon.entries.len();
-    files_changed += usize::from(write_if_changed(&layout.lexicon(), &to_compact_pretty(&lexicon))?);
+    files_changed += usize::from(write_if_changed(
+        &layout.lexicon(),
+        &to_compact_pretty(&lexicon),
+    )?);
 
     let requirements: BTreeMap<String, TaskRequirements> =
-        load_keyed(&layout.requirements_dir(), |r: &TaskRequirements| r.video_id.clone())?;
+        load_keyed(&layout.requirements_dir(), |r: &TaskRequirements| {
+            r.video_id.clone()
+        })?;
     report.requirements = requirements.len();
     let substitutions: SubstitutionKnowledge = read_json(&layout.substitutions())?;
     let groups = read_video_groups(&layout.video_groups_source())?;

@@ -120,11 +120,7 @@ impl Analysis {
         let mut before = Vec::new();
         for (i, piece) in self.pieces.iter().enumerate() {
             match piece {
-                Piece::Object(c) => {
-                    if !before.contains(c) {
-                        before.push(*c)
-                    }
-                }
+                Piece::Object(c) if !before.contains(c) => before.push(*c),
                 Piece::Preposition(p) if wanted.contains(p) && !before.is_empty() => {
                     let target = self.pieces[i + 1..].iter().find_map(|q| match q {
                         Piece::Object(c) => Some(*c),
@@ -146,11 +142,7 @@ impl Analysis {
         let mut objects = Vec::new();
         for piece in &self.pieces {
             match piece {
-                Piece::Object(c) => {
-                    if seen.insert(*c) {
-                        objects.push(*c)
-                    }
-                }
+                Piece::Object(c) if seen.insert(*c) => objects.push(*c),
                 Piece::Preposition(_) if !objects.is_empty() => return objects,
                 _ => {}
             }
@@ -295,7 +287,8 @@ impl<'v> SilverBuilder<'v> {
     /// The class path one level up: `tool/cookware` for `tool/cookware/wok`.
     fn kind_of(&self, concept: usize) -> &'v str {
         let path = &self.concept(concept).class_path;
-        path.rsplit_once('/').map_or(path.as_str(), |(parent, _)| parent)
+        path.rsplit_once('/')
+            .map_or(path.as_str(), |(parent, _)| parent)
     }
 
     /// The first two class-path segments: `appliance/heat` for `appliance/heat/oven/microwave`.
@@ -330,7 +323,11 @@ impl<'v> SilverBuilder<'v> {
             let chosen = if video_objects.contains(&wanted) {
                 wanted
             } else {
-                video_objects.iter().copied().find(same_kind).unwrap_or(wanted)
+                video_objects
+                    .iter()
+                    .copied()
+                    .find(same_kind)
+                    .unwrap_or(wanted)
             };
             out.push(chosen);
         }
@@ -449,8 +446,8 @@ impl<'v> SilverBuilder<'v> {
                 continue;
             }
             parent.insert(c, hint);
-            if !states.contains_key(&hint.carrier) {
-                states.insert(hint.carrier, self.initial_state(hint.carrier, false));
+            if let std::collections::btree_map::Entry::Vacant(slot) = states.entry(hint.carrier) {
+                slot.insert(self.initial_state(hint.carrier, false));
                 queue.push(hint.carrier);
             }
         }
@@ -477,11 +474,13 @@ impl<'v> SilverBuilder<'v> {
                             {
                                 next.insert(c, result.to_string());
                             }
-                            // Washing leaves tools clean; any other use leaves them used.
+                            // Washing leaves the tools it names clean; any other use leaves
+                            // every tool taking part used.
                             ObjectCategory::Tool | ObjectCategory::Container => {
-                                let state = if cleans { "clean" } else { "used" };
-                                if !(cleans && !mentioned.contains(&c)) {
-                                    next.insert(c, state.to_string());
+                                if !cleans {
+                                    next.insert(c, "used".to_string());
+                                } else if mentioned.contains(&c) {
+                                    next.insert(c, "clean".to_string());
                                 }
                             }
                             _ => {}
@@ -512,7 +511,9 @@ impl<'v> SilverBuilder<'v> {
             }
             let mut state_changes = Vec::new();
             for (c, to) in next {
-                let from = states.insert(c, to.clone()).expect("every participant is a node");
+                let from = states
+                    .insert(c, to.clone())
+                    .expect("every participant is a node");
                 if from != to {
                     state_changes.push(StateChange {
                         object: id(c),
@@ -573,7 +574,13 @@ impl<'v> SilverBuilder<'v> {
         let action_objects = record
             .actions()
             .iter()
-            .map(|a| self.analyse(&a.text).objects().into_iter().map(id).collect())
+            .map(|a| {
+                self.analyse(&a.text)
+                    .objects()
+                    .into_iter()
+                    .map(id)
+                    .collect()
+            })
             .collect();
         SpatialAnnotation {
             video_id: record.video_id.clone(),
@@ -694,7 +701,10 @@ pub fn validate_vocabulary(vocabulary: &ObjectVocabulary, path: &Path) -> Result
             errors.push(DataError::semantic(
                 path,
                 format!("{at}/name"),
-                format!("duplicate name `{}` (first at /objects/{first})", concept.name),
+                format!(
+                    "duplicate name `{}` (first at /objects/{first})",
+                    concept.name
+                ),
             ));
         }
         let category = concept.class_path.split('/').next().unwrap_or("");

@@ -28,9 +28,8 @@ pub fn seeded_key(seed: u64, video_id: &str) -> [u8; 32] {
 
 /// Draws the split (see the module docs). `None` when fewer than [`EVAL_SIZE`] records qualify.
 pub fn draw_split(records: &[GoalStepRecord], seed: u64) -> Option<Split> {
-    let is_candidate = |r: &&GoalStepRecord| {
-        (MIN_ACTIONS..=MAX_ACTIONS).contains(&r.actions().len())
-    };
+    let is_candidate =
+        |r: &&GoalStepRecord| (MIN_ACTIONS..=MAX_ACTIONS).contains(&r.actions().len());
     let candidates: Vec<&GoalStepRecord> = records.iter().filter(is_candidate).collect();
     if candidates.len() < EVAL_SIZE {
         return None;

@@ -82,7 +82,11 @@ fn plurals(phrase: &str) -> Vec<String> {
         return vec![];
     }
     let mut out = vec![format!("{phrase}s")];
-    if phrase.ends_with("sh") || phrase.ends_with("ch") || phrase.ends_with('x') || phrase.ends_with('o') {
+    if phrase.ends_with("sh")
+        || phrase.ends_with("ch")
+        || phrase.ends_with('x')
+        || phrase.ends_with('o')
+    {
         out.push(format!("{phrase}es"));
     }
     if let Some(stem) = phrase.strip_suffix('y') {
