@@ -8,7 +8,8 @@ use retask::engine::Prompt;
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let path = std::path::Path::new(&args[1]);
-    let llm = Llm::load(path, "m", &LoadOptions::default())?;
+    let kernels = if std::env::var("CANDLE_KERNELS").is_ok() { retask::engine::quant::Kernels::Candle } else { Default::default() };
+    let llm = Llm::load(path, "m", &LoadOptions { kernels, ..LoadOptions::default() })?;
     let tokens = llm.prompt_tokens(&Prompt::Raw(args[2].clone()))?;
     println!("tokens: {tokens:?}");
     let mut cache = llm.model().new_cache();

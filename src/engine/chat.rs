@@ -48,11 +48,12 @@ impl Message {
 
 /// Gemma's format (its GGUF conversions often omit the template): no system role, so a system
 /// message is prepended to the first user turn, as Google's template does.
-const GEMMA_TEMPLATE: &str = "{{ bos_token }}{% set first = true %}{% set sys = '' %}\
-{% for m in messages %}{% if m.role == 'system' %}{% set sys = m.content + '\n\n' %}{% else %}\
-<start_of_turn>{{ 'model' if m.role == 'assistant' else 'user' }}\n\
-{% if m.role == 'user' and loop.index0 <= 1 %}{{ sys }}{% endif %}{{ m.content | trim }}<end_of_turn>\n\
-{% endif %}{% endfor %}{% if add_generation_prompt %}<start_of_turn>model\n{% endif %}";
+const GEMMA_TEMPLATE: &str = "{{ bos_token }}\
+{% if messages and messages[0].role == 'system' %}{% set sys = messages[0].content + '\n\n' %}\
+{% set turns = messages[1:] %}{% else %}{% set sys = '' %}{% set turns = messages %}{% endif %}\
+{% for m in turns %}<start_of_turn>{{ 'model' if m.role == 'assistant' else 'user' }}\n\
+{% if loop.first %}{{ sys }}{% endif %}{{ m.content | trim }}<end_of_turn>\n{% endfor %}\
+{% if add_generation_prompt %}<start_of_turn>model\n{% endif %}";
 
 const CHATML_TEMPLATE: &str = "{% for m in messages %}<|im_start|>{{ m.role }}\n{{ m.content }}<|im_end|>\n\
 {% endfor %}{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}";

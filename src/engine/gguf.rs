@@ -4,6 +4,7 @@
 //! load.
 
 use super::error::{EngineError, Result};
+use super::quant::Kernels;
 use candle_core::quantized::gguf_file::{Content, Value};
 use candle_core::quantized::QTensor;
 use candle_core::Device;
@@ -16,6 +17,7 @@ pub struct GgufFile {
     path: PathBuf,
     content: Content,
     reader: BufReader<File>,
+    kernels: Kernels,
 }
 
 impl GgufFile {
@@ -55,7 +57,17 @@ impl GgufFile {
             path: path.to_owned(),
             content,
             reader,
+            kernels: Kernels::default(),
         })
+    }
+
+    /// Which kernels the weights loaded from this file will be multiplied with.
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
+    }
+
+    pub fn set_kernels(&mut self, kernels: Kernels) {
+        self.kernels = kernels;
     }
 
     pub fn path(&self) -> &Path {

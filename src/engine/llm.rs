@@ -147,6 +147,8 @@ pub struct LoadOptions {
     pub tokenizer_json: Option<PathBuf>,
     /// How many sequences' KV caches to keep for prefix reuse.
     pub prefix_cache_entries: usize,
+    /// Which matrix kernels to use (candle's are the bit-exact reference).
+    pub kernels: super::quant::Kernels,
 }
 
 impl Default for LoadOptions {
@@ -154,6 +156,7 @@ impl Default for LoadOptions {
         LoadOptions {
             tokenizer_json: None,
             prefix_cache_entries: 4,
+            kernels: super::quant::Kernels::default(),
         }
     }
 }
@@ -180,6 +183,7 @@ impl Llm {
     /// Loads a GGUF model file; `id` names it in statistics and logs.
     pub fn load(path: &Path, id: &str, options: &LoadOptions) -> Result<Llm> {
         let mut gguf = GgufFile::open(path)?;
+        gguf.set_kernels(options.kernels);
         let tokenizer = Tokenizer::from_gguf(&gguf, options.tokenizer_json.as_deref())?;
         let model = models::load(&mut gguf)?;
         let arch = model.info().architecture.clone();

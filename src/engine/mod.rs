@@ -10,6 +10,7 @@
 //! pass for all architectures, in `models/transformer.rs`) → [`kv_cache`] → [`sampler`] →
 //! [`llm`] (the generation loop, prefix reuse and batched decoding).
 
+pub mod bench;
 pub mod chat;
 pub mod constraint;
 pub mod error;
@@ -18,6 +19,7 @@ pub mod json;
 pub mod kv_cache;
 pub mod llm;
 pub mod models;
+pub mod quant;
 pub mod sampler;
 pub mod tokenizer;
 
@@ -69,3 +71,4 @@ pub fn simd_report() -> String {
         cpu.join(" ")
     )
 }
+pub mod embed;

@@ -14,6 +14,7 @@ use super::{CausalLm, ModelInfo, SeqInput};
 use crate::engine::error::{EngineError, Result};
 use crate::engine::gguf::GgufFile;
 use crate::engine::kv_cache::KvCache;
+use crate::engine::quant::{BlockFormat, BlockMatrix, Kernels, QuantizedRows};
 use candle_core::quantized::{QMatMul, QTensor};
 use candle_core::{DType, Device, Module, Tensor, D};
 use std::sync::Arc;
@@ -95,33 +96,70 @@ impl RmsNorm {
 
 /// A (usually quantized) weight matrix applied to rows, with an optional bias.
 pub struct Linear {
-    weight: QMatMul,
+    weight: LinearWeight,
     bias: Option<Tensor>,
     out_features: usize,
 }
 
+/// Who computes the product: our block kernels for the 32-value formats (candle's are scalar
+/// for Q4_1 and Q5_0), candle for everything else (K-quants, floats).
+enum LinearWeight {
+    Blocks(BlockMatrix),
+    Candle(QMatMul),
+}
+
+thread_local! {
+    /// Quantized activations, reused across calls so the decode loop does not allocate them.
+    static ACTIVATIONS: std::cell::RefCell<QuantizedRows> = std::cell::RefCell::new(QuantizedRows::default());
+}
+
 impl Linear {
     pub fn load(gguf: &mut GgufFile, name: &str) -> Result<Linear> {
-        Self::from_qtensor(gguf.tensor(&format!("{name}.weight"))?, None)
+        let kernels = gguf.kernels();
+        Self::from_qtensor(gguf.tensor(&format!("{name}.weight"))?, None, kernels)
     }
 
     pub fn load_with_bias(gguf: &mut GgufFile, name: &str) -> Result<Linear> {
         let weight = gguf.tensor(&format!("{name}.weight"))?;
         let bias = gguf.tensor(&format!("{name}.bias"))?.dequantize(&Device::Cpu)?;
-        Self::from_qtensor(weight, Some(bias))
+        Self::from_qtensor(weight, Some(bias), gguf.kernels())
     }
 
-    pub fn from_qtensor(weight: QTensor, bias: Option<Tensor>) -> Result<Linear> {
-        let out_features = weight.shape().dims()[0];
+    pub fn from_qtensor(weight: QTensor, bias: Option<Tensor>, kernels: Kernels) -> Result<Linear> {
+        let dims = weight.shape().dims().to_vec();
+        let out_features = dims[0];
+        let blocks = match (kernels, BlockFormat::from_ggml(weight.dtype()), dims.as_slice()) {
+            (Kernels::Native, Some(format), &[rows, cols]) => {
+                BlockMatrix::new(format, rows, cols, weight.data()?.into_owned())
+            }
+            _ => None,
+        };
+        let weight = match blocks {
+            Some(m) => LinearWeight::Blocks(m),
+            None => LinearWeight::Candle(QMatMul::from_qtensor(weight)?),
+        };
         Ok(Linear {
-            weight: QMatMul::from_qtensor(weight)?,
+            weight,
             bias,
             out_features,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = self.weight.forward(x)?;
+        let y = match &self.weight {
+            LinearWeight::Candle(w) => w.forward(x)?,
+            LinearWeight::Blocks(w) => {
+                let (m, k) = x.dims2()?;
+                let x = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+                let mut out = vec![0f32; m * w.rows()];
+                ACTIVATIONS.with(|a| {
+                    let mut a = a.borrow_mut();
+                    a.quantize(&x, m, k);
+                    w.matmul(&a, &mut out);
+                });
+                Tensor::from_vec(out, (m, w.rows()), &Device::Cpu)?
+            }
+        };
         Ok(match &self.bias {
             Some(b) => y.broadcast_add(b)?,
             None => y,
@@ -190,7 +228,8 @@ impl Transformer {
         let output = if gguf.has_tensor("output.weight") {
             Linear::load(gguf, "output")?
         } else {
-            Linear::from_qtensor(gguf.tensor("token_embd.weight")?, None)?
+            let kernels = gguf.kernels();
+            Linear::from_qtensor(gguf.tensor("token_embd.weight")?, None, kernels)?
         };
         let emb_dims = embedding.shape().dims().to_vec();
         if emb_dims.len() != 2 || emb_dims[1] != hyper.info.hidden {

@@ -1,0 +1,197 @@
+//! Speed measurements in the manner of llama.cpp's `llama-bench`: prompt processing of an
+//! N-token prompt (`pp`) and generation of M tokens from an empty context (`tg`), repeated, as
+//! mean and standard deviation of tokens per second. Optionally the same generation under a
+//! JSON-Schema constraint, with the time spent in the mask per token.
+
+use super::error::Result;
+use super::llm::{GenerateOptions, GenerateRequest, Llm, Prompt};
+use super::sampler::SamplingOptions;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct BenchConfig {
+    pub prompt_tokens: usize,
+    pub gen_tokens: usize,
+    pub repetitions: usize,
+    /// Also measure generation under this schema (with a chat prompt asking for JSON).
+    pub json_schema: Option<serde_json::Value>,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        BenchConfig {
+            prompt_tokens: 300,
+            gen_tokens: 128,
+            repetitions: 3,
+            json_schema: None,
+        }
+    }
+}
+
+/// Mean and sample standard deviation.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct MeanSd {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl MeanSd {
+    pub fn of(xs: &[f64]) -> MeanSd {
+        let n = xs.len().max(1) as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let var = if xs.len() > 1 {
+            xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+        } else {
+            0.0
+        };
+        MeanSd { mean, sd: var.sqrt() }
+    }
+}
+
+/// Constrained-decoding figures.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ConstrainedFigures {
+    /// Unconstrained decode speed on the same chat prompt, measured alongside.
+    pub unconstrained_decode_tps: MeanSd,
+    pub constrained_decode_tps: MeanSd,
+    pub mask_us_mean: f64,
+    pub mask_us_p99: f64,
+    pub tokens_per_run: f64,
+}
+
+/// The result for one model at one thread count.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BenchResult {
+    pub model: String,
+    pub threads: usize,
+    pub prompt_tokens: usize,
+    pub gen_tokens: usize,
+    pub prompt_tps: MeanSd,
+    pub decode_tps: MeanSd,
+    pub constrained: Option<ConstrainedFigures>,
+}
+
+/// Deterministic filler tokens from the ordinary part of the vocabulary (as llama-bench uses
+/// random tokens): special tokens would change the attention pattern of real prompts.
+pub fn filler_tokens(llm: &Llm, n: usize) -> Vec<u32> {
+    let tok = llm.tokenizer();
+    let vocab = tok.vocab_size() as u64;
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut out = Vec::with_capacity(n);
+    if tok.add_bos {
+        out.extend(tok.bos);
+    }
+    while out.len() < n {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let id = (state % vocab) as u32;
+        if !tok.is_special(id) && !tok.token_bytes(id).is_empty() {
+            out.push(id);
+        }
+    }
+    out
+}
+
+pub fn run(llm: &mut Llm, threads: usize, config: &BenchConfig) -> Result<BenchResult> {
+    let greedy_fixed = |max_tokens| GenerateOptions {
+        max_tokens,
+        sampling: SamplingOptions::greedy(),
+        ignore_eos: true,
+        ..GenerateOptions::default()
+    };
+    // Warm-up: page the weights in and size the caches.
+    llm.clear_prefix_cache();
+    llm.generate(&GenerateRequest {
+        prompt: Prompt::Tokens(filler_tokens(llm, 16)),
+        options: greedy_fixed(4),
+    })?;
+    let mut pp = Vec::new();
+    let mut tg = Vec::new();
+    for _ in 0..config.repetitions {
+        llm.clear_prefix_cache();
+        let prompt = Prompt::Tokens(filler_tokens(llm, config.prompt_tokens));
+        let g = llm.generate(&GenerateRequest {
+            prompt,
+            options: greedy_fixed(1),
+        })?;
+        pp.push(g.stats.prompt_tps());
+        llm.clear_prefix_cache();
+        let prompt = Prompt::Tokens(filler_tokens(llm, 1));
+        let started = Instant::now();
+        let g = llm.generate(&GenerateRequest {
+            prompt,
+            options: greedy_fixed(config.gen_tokens),
+        })?;
+        let secs = started.elapsed().as_secs_f64();
+        tg.push(g.stats.generated_tokens as f64 / secs);
+    }
+    let constrained = match &config.json_schema {
+        Some(schema) => Some(constrained_figures(llm, schema, config)?),
+        None => None,
+    };
+    Ok(BenchResult {
+        model: llm.model_id().to_owned(),
+        threads,
+        prompt_tokens: config.prompt_tokens,
+        gen_tokens: config.gen_tokens,
+        prompt_tps: MeanSd::of(&pp),
+        decode_tps: MeanSd::of(&tg),
+        constrained,
+    })
+}
+
+use super::llm::TextGenerator;
+
+fn constrained_figures(
+    llm: &mut Llm,
+    schema: &serde_json::Value,
+    config: &BenchConfig,
+) -> Result<ConstrainedFigures> {
+    let messages = vec![super::chat::Message::user(format!(
+        "Reply with one JSON document that follows this JSON Schema:\n{schema}"
+    ))];
+    let mut free = Vec::new();
+    let mut constrained = Vec::new();
+    let mut mask_us = Vec::new();
+    let mut tokens = 0usize;
+    for rep in 0..config.repetitions {
+        let sampling = SamplingOptions {
+            seed: rep as u64,
+            ..SamplingOptions::default()
+        };
+        let options = GenerateOptions {
+            max_tokens: config.gen_tokens,
+            sampling,
+            ..GenerateOptions::default()
+        };
+        llm.clear_prefix_cache();
+        let g = llm.generate(&GenerateRequest::chat(messages.clone(), options.clone()))?;
+        free.push(g.stats.decode_tps());
+        llm.clear_prefix_cache();
+        let g = llm.generate(&GenerateRequest::chat(
+            messages.clone(),
+            GenerateOptions {
+                json_schema: Some(schema.clone()),
+                ..options
+            },
+        ))?;
+        constrained.push(g.stats.decode_tps());
+        tokens += g.stats.generated_tokens;
+        mask_us.extend(g.stats.constraint_us_per_token.iter().map(|&x| x as f64));
+    }
+    mask_us.sort_by(f64::total_cmp);
+    let p99 = mask_us
+        .get(((mask_us.len() as f64 * 0.99).ceil() as usize).saturating_sub(1))
+        .copied()
+        .unwrap_or(0.0);
+    Ok(ConstrainedFigures {
+        unconstrained_decode_tps: MeanSd::of(&free),
+        constrained_decode_tps: MeanSd::of(&constrained),
+        mask_us_mean: MeanSd::of(&mask_us).mean,
+        mask_us_p99: p99,
+        tokens_per_run: tokens as f64 / config.repetitions.max(1) as f64,
+    })
+}
