@@ -165,6 +165,13 @@ impl<D> VectorIndex<D> {
         self.documents.get(usize::try_from(key).ok()?)
     }
 
+    /// Sets how many candidates an HNSW search keeps (usearch's `ef`, 64 by default): more
+    /// finds more of the true neighbours at a proportional cost in time. Exact search ignores it.
+    pub fn set_expansion_search(&mut self, candidates: usize) {
+        self.index.change_expansion_search(candidates);
+        self.options.expansion_search = candidates;
+    }
+
     /// Makes room for `additional` more vectors (usearch refuses inserts beyond its capacity).
     pub fn reserve(&mut self, additional: usize) -> Result<(), IndexError> {
         let needed = self.documents.len() + additional;
