@@ -23,7 +23,9 @@ fn model(id: &str) -> MutexGuard<'static, Llm> {
     static LOADED: OnceLock<Vec<(String, Mutex<Llm>)>> = OnceLock::new();
     let all = LOADED.get_or_init(|| {
         retask::engine::configure_threads(
-            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
         );
         let store = retask::store::Store::open_default().expect("model store");
         MODELS
@@ -35,7 +37,10 @@ fn model(id: &str) -> MutexGuard<'static, Llm> {
             })
             .collect()
     });
-    let (_, m) = all.iter().find(|(name, _)| name == id).expect("known model");
+    let (_, m) = all
+        .iter()
+        .find(|(name, _)| name == id)
+        .expect("known model");
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
@@ -43,11 +48,15 @@ fn ids() -> Vec<String> {
     let kinds = [
         "cup", "plate", "bowl", "knife", "fork", "spoon", "pan", "pot", "kettle", "towel",
         "sponge", "bottle", "jar", "lid", "board", "apple", "bread", "egg", "milk", "sink",
-        "fridge", "oven", "stove", "table", "chair", "drawer", "shelf", "basket", "mug",
-        "glass", "tray", "box", "bag", "soap", "brush", "bin", "lamp", "book", "phone", "key",
-        "remote", "pillow",
+        "fridge", "oven", "stove", "table", "chair", "drawer", "shelf", "basket", "mug", "glass",
+        "tray", "box", "bag", "soap", "brush", "bin", "lamp", "book", "phone", "key", "remote",
+        "pillow",
     ];
-    kinds.iter().enumerate().map(|(i, k)| format!("{k}_{}", i % 7 + 1)).collect()
+    kinds
+        .iter()
+        .enumerate()
+        .map(|(i, k)| format!("{k}_{}", i % 7 + 1))
+        .collect()
 }
 
 /// (name, user prompt, schema). Strings are bounded by pattern so that every document fits in
@@ -203,15 +212,17 @@ fn every_output_parses_and_validates_for_both_models() {
             let validator = jsonschema::validator_for(&schema).expect("test schema is valid");
             let requests: Vec<GenerateRequest> = (0..SEEDS)
                 .map(|seed| {
-                    GenerateRequest::chat(chat(prompt), options(Some(&schema), seed, temperature_one()))
+                    GenerateRequest::chat(
+                        chat(prompt),
+                        options(Some(&schema), seed, temperature_one()),
+                    )
                 })
                 .collect();
             let generations = llm.generate_batch(&requests).expect("generation runs");
             let mut mask_us: Vec<f32> = Vec::new();
             for (seed, generation) in generations.iter().enumerate() {
-                let document = json::parse_json_generation(generation).unwrap_or_else(|e| {
-                    panic!("{id} / {name} / seed {seed}: {e}")
-                });
+                let document = json::parse_json_generation(generation)
+                    .unwrap_or_else(|e| panic!("{id} / {name} / seed {seed}: {e}"));
                 if let Err(e) = validator.validate(&document) {
                     panic!("{id} / {name} / seed {seed}: {document} does not validate: {e}");
                 }
@@ -242,16 +253,27 @@ fn ids_come_only_from_their_enum() {
     for id in MODELS {
         let mut llm = model(id);
         let requests: Vec<GenerateRequest> = (0..SEEDS)
-            .map(|seed| GenerateRequest::chat(chat(prompt), options(Some(&schema), seed, temperature_one())))
+            .map(|seed| {
+                GenerateRequest::chat(
+                    chat(prompt),
+                    options(Some(&schema), seed, temperature_one()),
+                )
+            })
             .collect();
         for (seed, generation) in llm.generate_batch(&requests).unwrap().iter().enumerate() {
             let document = json::parse_json_generation(generation)
                 .unwrap_or_else(|e| panic!("{id} / seed {seed}: {e}"));
             let named = document["objects"].as_array().expect("an array of ids");
-            assert!((1..=4).contains(&named.len()), "{id} / seed {seed}: {document}");
+            assert!(
+                (1..=4).contains(&named.len()),
+                "{id} / seed {seed}: {document}"
+            );
             for object in named {
                 let object = object.as_str().expect("ids are strings");
-                assert!(allowed.iter().any(|a| a == object), "{id} / seed {seed}: `{object}` is not an id");
+                assert!(
+                    allowed.iter().any(|a| a == object),
+                    "{id} / seed {seed}: `{object}` is not an id"
+                );
             }
         }
     }
@@ -278,34 +300,52 @@ fn the_mask_does_not_change_valid_outputs() {
     };
     let cases = [
         (
-            shots("wash the plate", &[
-                ("pick up the cup", r#"{"verb": "pick", "noun": "cup"}"#),
-                ("open the door", r#"{"verb": "open", "noun": "door"}"#),
-            ]),
+            shots(
+                "wash the plate",
+                &[
+                    ("pick up the cup", r#"{"verb": "pick", "noun": "cup"}"#),
+                    ("open the door", r#"{"verb": "open", "noun": "door"}"#),
+                ],
+            ),
             json!({"type": "object", "properties": {"verb": {"type": "string"}, "noun": {"type": "string"}},
                    "required": ["verb", "noun"]}),
         ),
         (
-            shots("Anna is 31", &[
-                ("Tom is 25", r#"{"name": "Tom", "age": 25}"#),
-                ("Mia is 40", r#"{"name": "Mia", "age": 40}"#),
-            ]),
+            shots(
+                "Anna is 31",
+                &[
+                    ("Tom is 25", r#"{"name": "Tom", "age": 25}"#),
+                    ("Mia is 40", r#"{"name": "Mia", "age": 40}"#),
+                ],
+            ),
             json!({"type": "object", "properties": {"name": {"type": "string"}, "age": {"type": "integer"}},
                    "required": ["name", "age"]}),
         ),
         (
-            shots("a bathroom with a towel and a sink", &[
-                ("a kitchen with a cup and a plate", r#"{"room": "kitchen", "objects": ["cup", "plate"]}"#),
-                ("a bedroom with a bed and a lamp", r#"{"room": "bedroom", "objects": ["bed", "lamp"]}"#),
-            ]),
+            shots(
+                "a bathroom with a towel and a sink",
+                &[
+                    (
+                        "a kitchen with a cup and a plate",
+                        r#"{"room": "kitchen", "objects": ["cup", "plate"]}"#,
+                    ),
+                    (
+                        "a bedroom with a bed and a lamp",
+                        r#"{"room": "bedroom", "objects": ["bed", "lamp"]}"#,
+                    ),
+                ],
+            ),
             json!({"type": "object", "properties": {"room": {"type": "string"}, "objects": {"type": "array", "items": {"type": "string"}}},
                    "required": ["room", "objects"]}),
         ),
         (
-            shots("the window is closed", &[
-                ("the door is open", r#"{"open": true}"#),
-                ("the box is shut", r#"{"open": false}"#),
-            ]),
+            shots(
+                "the window is closed",
+                &[
+                    ("the door is open", r#"{"open": true}"#),
+                    ("the box is shut", r#"{"open": false}"#),
+                ],
+            ),
             json!({"type": "object", "properties": {"open": {"type": "boolean"}}, "required": ["open"]}),
         ),
     ];
@@ -318,7 +358,11 @@ fn the_mask_does_not_change_valid_outputs() {
                 prompt: Prompt::Raw(prompt.clone()),
                 options: GenerateOptions {
                     // The unconstrained side would go on to the next example line.
-                    stop_strings: if schema.is_none() { vec!["\n".into()] } else { vec![] },
+                    stop_strings: if schema.is_none() {
+                        vec!["\n".into()]
+                    } else {
+                        vec![]
+                    },
                     ..options(schema, 0, SamplingOptions::greedy())
                 },
             };
@@ -327,19 +371,28 @@ fn the_mask_does_not_change_valid_outputs() {
                 .ok()
                 .filter(|doc| validator.is_valid(doc) && spaced_layout(doc) == free.text);
             if natural.is_none() {
-                eprintln!("{id}: skipped, the model's own line is not a valid document: {:?}", free.text);
+                eprintln!(
+                    "{id}: skipped, the model's own line is not a valid document: {:?}",
+                    free.text
+                );
                 continue;
             }
             let constrained = llm.generate(&raw(Some(schema))).unwrap();
             assert_eq!(constrained.text, free.text, "{id}: {prompt}");
-            assert_eq!(constrained.stats.stop_reason, StopReason::ConstraintComplete);
+            assert_eq!(
+                constrained.stats.stop_reason,
+                StopReason::ConstraintComplete
+            );
             eprintln!(
                 "{id}: same document with and without the mask ({} of {} tokens forced): {}",
                 constrained.stats.forced_tokens, constrained.stats.generated_tokens, free.text
             );
             compared += 1;
         }
-        assert!(compared >= 3, "{id}: fewer than three prompts made the model write a valid document");
+        assert!(
+            compared >= 3,
+            "{id}: fewer than three prompts made the model write a valid document"
+        );
     }
 }
 
@@ -354,7 +407,14 @@ fn spaced_layout(doc: &Value) -> String {
             format!("{{{}}}", fields.join(", "))
         }
         Value::Array(items) => {
-            format!("[{}]", items.iter().map(spaced_layout).collect::<Vec<_>>().join(", "))
+            format!(
+                "[{}]",
+                items
+                    .iter()
+                    .map(spaced_layout)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
         }
         other => other.to_string(),
     }
@@ -375,13 +435,21 @@ fn unsupported_keywords_are_refused_by_name() {
     )
     .unwrap_err();
     let message = err.to_string();
-    assert!(message.contains("`uniqueItems`") && message.contains("/properties/steps"), "{message}");
+    assert!(
+        message.contains("`uniqueItems`") && message.contains("/properties/steps"),
+        "{message}"
+    );
 
     // An unknown string format is refused by the grammar compiler itself, also by name.
     let schema = json!({"type": "string", "format": "phone-number"});
-    let err = json::compile_json_schema(&schema, llm.tokenizer(), llm.stop_tokens(), llm.info().vocab_size)
-        .err()
-        .expect("unknown format is an error");
+    let err = json::compile_json_schema(
+        &schema,
+        llm.tokenizer(),
+        llm.stop_tokens(),
+        llm.info().vocab_size,
+    )
+    .err()
+    .expect("unknown format is an error");
     assert!(err.to_string().contains("phone-number"), "{err}");
 }
 
@@ -403,6 +471,32 @@ enum Verb {
     Open,
 }
 
+/// Exercises what `schemars` writes for richer Rust types: `$defs` + `$ref`, `Option` (a
+/// type list with null), an enum with data (`oneOf` of tagged objects), a bounded `Vec`.
+#[derive(Debug, serde::Deserialize, schemars::JsonSchema)]
+#[allow(dead_code)]
+struct Judgement {
+    step: VerbNoun,
+    #[schemars(regex(pattern = r"^(left|right)$"))]
+    hand: Option<String>,
+    verdict: Verdict,
+    #[schemars(length(max = 2))]
+    tags: Vec<Verb>,
+}
+
+#[derive(Debug, serde::Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+#[allow(dead_code)]
+enum Verdict {
+    Feasible {
+        confidence: u8,
+    },
+    Infeasible {
+        #[schemars(regex(pattern = r"^[a-z ]{1,16}$"))]
+        reason: String,
+    },
+}
+
 #[test]
 fn typed_generation_returns_the_rust_value() {
     for id in MODELS {
@@ -416,6 +510,35 @@ fn typed_generation_returns_the_rust_value() {
             .unwrap_or_else(|e| panic!("{id} / seed {seed}: {e}"));
             eprintln!("{id} / seed {seed}: {value:?}");
         }
+        for seed in 0..2 {
+            let value: Judgement = json::generate_json(
+                &mut *llm,
+                &chat("Judge the step 'open the fridge' as JSON: is it feasible in a kitchen?"),
+                GenerateOptions {
+                    max_tokens: 128,
+                    ..options(None, seed, temperature_one())
+                },
+            )
+            .unwrap_or_else(|e| panic!("{id} / seed {seed}: {e}"));
+            eprintln!("{id} / seed {seed}: {value:?}");
+        }
+    }
+}
+
+#[test]
+fn the_compact_layout_writes_no_whitespace() {
+    let mut llm = model(MODELS[0]);
+    let mut schema = schemas().remove(2).2; // the nested object
+    json::JsonLayout::Compact.apply_to(&mut schema);
+    for seed in 0..2 {
+        let generation = llm
+            .generate(&GenerateRequest::chat(
+                chat("Give the action and where, as JSON: wash the mug."),
+                options(Some(&schema), seed, temperature_one()),
+            ))
+            .unwrap();
+        let document = json::parse_json_generation(&generation).unwrap();
+        assert_eq!(generation.text, serde_json::to_string(&document).unwrap());
     }
 }
 
@@ -427,10 +550,22 @@ fn a_document_cut_off_by_max_tokens_is_an_error_not_a_value() {
         &mut *llm,
         &chat("Tell a story as JSON."),
         &schema,
-        GenerateOptions { max_tokens: 8, ..options(None, 0, SamplingOptions::greedy()) },
+        GenerateOptions {
+            max_tokens: 8,
+            ..options(None, 0, SamplingOptions::greedy())
+        },
     )
     .unwrap_err();
-    assert!(matches!(err, JsonGenerationError::Incomplete { stop_reason: StopReason::MaxTokens, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            JsonGenerationError::Incomplete {
+                stop_reason: StopReason::MaxTokens,
+                ..
+            }
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -442,11 +577,17 @@ fn the_trie_holds_text_tokens_by_bytes_and_markers_as_special() {
         let env = EngineTokEnv::new(tokenizer, llm.stop_tokens(), vocab).unwrap();
         let trie = env.tok_trie();
         assert_eq!(trie.vocab_size(), vocab);
-        assert!(env.tokenize_is_canonical(), "{id}: the encoder must be canonical to force tokens");
+        assert!(
+            env.tokenize_is_canonical(),
+            "{id}: the encoder must be canonical to force tokens"
+        );
         for t in 0..tokenizer.vocab_size() as u32 {
             let text = tokenizer.token_bytes(t);
             if text.is_empty() {
-                assert!(trie.is_special_token(t), "{id}: control token {t} must be special");
+                assert!(
+                    trie.is_special_token(t),
+                    "{id}: control token {t} must be special"
+                );
                 let name = tokenizer.piece(t).unwrap_or("");
                 assert_eq!(&trie.token(t)[1..], name.as_bytes(), "{id}: token {t}");
             } else {
@@ -459,9 +600,16 @@ fn the_trie_holds_text_tokens_by_bytes_and_markers_as_special() {
         for &stop in llm.stop_tokens() {
             assert!(trie.is_special_token(stop), "{id}: stop token {stop}");
         }
-        let end_marker = if id.starts_with("gemma") { "<end_of_turn>" } else { "<|im_end|>" };
+        let end_marker = if id.starts_with("gemma") {
+            "<end_of_turn>"
+        } else {
+            "<|im_end|>"
+        };
         let end = tokenizer.token_id(end_marker).expect("end-of-turn marker");
-        assert!(llm.stop_tokens().contains(&end), "{id}: {end_marker} ends output");
+        assert!(
+            llm.stop_tokens().contains(&end),
+            "{id}: {end_marker} ends output"
+        );
         // Ids past the tokenizer's vocabulary are placeholders that nothing can produce.
         for t in tokenizer.vocab_size() as u32..vocab as u32 {
             assert!(trie.is_special_token(t));
@@ -478,12 +626,23 @@ fn the_trie_holds_text_tokens_by_bytes_and_markers_as_special() {
         ];
         for s in samples {
             let tokens = env.tokenize_bytes(s);
-            assert_eq!(trie.decode(&tokens), s, "{id}: {:?}", String::from_utf8_lossy(s));
-            assert!(tokens.iter().all(|&t| !trie.is_special_token(t)), "{id}: {tokens:?}");
+            assert_eq!(
+                trie.decode(&tokens),
+                s,
+                "{id}: {:?}",
+                String::from_utf8_lossy(s)
+            );
+            assert!(
+                tokens.iter().all(|&t| !trie.is_special_token(t)),
+                "{id}: {tokens:?}"
+            );
         }
         // A whole prompt-like string encodes as the engine's tokenizer encodes it.
         let text = "{\"name\": \"Anna\", \"age\": 31}";
-        assert_eq!(env.tokenize_bytes(text.as_bytes()), tokenizer.encode(text).unwrap());
+        assert_eq!(
+            env.tokenize_bytes(text.as_bytes()),
+            tokenizer.encode(text).unwrap()
+        );
         assert_eq!(TokTrie::SPECIAL_TOKEN_MARKER, 0xFF);
     }
 }
@@ -503,7 +662,10 @@ fn run_time_narrowing_restricts_the_output() {
                 options(None, seed, temperature_one()),
             )
             .unwrap();
-            assert!(["mug", "kettle"].contains(&document["noun"].as_str().unwrap()), "{document}");
+            assert!(
+                ["mug", "kettle"].contains(&document["noun"].as_str().unwrap()),
+                "{document}"
+            );
             assert_eq!(document["count"], 2, "{document}");
         }
     }

@@ -7,7 +7,7 @@
 //! loop's fast path), computes full masks when a sampled token is rejected, and reports the
 //! tokens the grammar forces.
 
-use super::schema::{check_supported, close_objects, drop_numeric_formats, JsonLayout, JsonSchemaError};
+use super::schema::{check_supported, close_objects, JsonLayout, JsonSchemaError, OPTIONS_KEY};
 use super::vocab::EngineTokEnv;
 use crate::engine::constraint::{ConstraintError, TokenConstraint};
 use crate::engine::tokenizer::Tokenizer;
@@ -16,9 +16,6 @@ use llguidance::{Matcher, ParserFactory};
 use serde_json::Value;
 use std::sync::{Arc, Mutex, OnceLock};
 use toktrie::{InferenceCapabilities, TokEnv};
-
-/// The key llguidance reads its JSON compile options from, inside the schema.
-const OPTIONS_KEY: &str = "x-guidance";
 
 /// Compiles JSON Schemas into constraints over one model's vocabulary.
 pub struct JsonConstraintFactory {
@@ -69,7 +66,6 @@ impl JsonConstraintFactory {
     pub fn compile(&self, schema: &Value) -> Result<JsonConstraint, JsonSchemaError> {
         check_supported(schema)?;
         let mut schema = schema.clone();
-        drop_numeric_formats(&mut schema);
         close_objects(&mut schema);
         match schema.as_object_mut() {
             Some(map) => {
@@ -104,7 +100,9 @@ impl JsonConstraint {
     fn error(&self, what: &str) -> ConstraintError {
         ConstraintError(format!(
             "{what}: {}",
-            self.matcher.get_error().unwrap_or_else(|| "no reason given".into())
+            self.matcher
+                .get_error()
+                .unwrap_or_else(|| "no reason given".into())
         ))
     }
 }
@@ -160,7 +158,11 @@ pub fn shared_factory(
         return Ok(found.1.clone());
     }
     // Built outside the lock: it takes a while for a large vocabulary.
-    let factory = Arc::new(JsonConstraintFactory::new(tokenizer, stop_tokens, vocab_size)?);
+    let factory = Arc::new(JsonConstraintFactory::new(
+        tokenizer,
+        stop_tokens,
+        vocab_size,
+    )?);
     let mut entries = lock(cache);
     if let Some(found) = entries.iter().find(|(k, _)| *k == key) {
         return Ok(found.1.clone());

@@ -10,10 +10,32 @@ use serde_json::{Map, Value};
 
 /// Keywords the grammar engine (llguidance) enforces.
 const SUPPORTED: &[&str] = &[
-    "anyOf", "oneOf", "allOf", "$ref", "const", "enum", "type", "items", "additionalItems",
-    "prefixItems", "minItems", "maxItems", "properties", "additionalProperties",
-    "patternProperties", "required", "minProperties", "maxProperties", "minLength", "maxLength",
-    "pattern", "format", "minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum",
+    "anyOf",
+    "oneOf",
+    "allOf",
+    "$ref",
+    "const",
+    "enum",
+    "type",
+    "items",
+    "additionalItems",
+    "prefixItems",
+    "minItems",
+    "maxItems",
+    "properties",
+    "additionalProperties",
+    "patternProperties",
+    "required",
+    "minProperties",
+    "maxProperties",
+    "minLength",
+    "maxLength",
+    "pattern",
+    "format",
+    "minimum",
+    "maximum",
+    "exclusiveMinimum",
+    "exclusiveMaximum",
     "multipleOf",
 ];
 
@@ -21,18 +43,26 @@ const SUPPORTED: &[&str] = &[
 /// cannot express. Other keys (annotations such as `title` and `description`, `$defs`,
 /// `x-...` extensions) do not restrict documents and are ignored, as validators do.
 const UNSUPPORTED: &[&str] = &[
-    "not", "if", "then", "else", "uniqueItems", "contains", "minContains", "maxContains",
-    "propertyNames", "dependentRequired", "dependentSchemas", "dependencies",
-    "unevaluatedProperties", "unevaluatedItems", "$dynamicRef", "$dynamicAnchor",
-    "$recursiveRef", "$recursiveAnchor", "contentSchema", "$vocabulary",
-];
-
-/// Integer and number formats that describe a machine type (`schemars` writes them for Rust
-/// integers and floats) rather than a text shape; the range keywords next to them already say
-/// what matters, so they are dropped before compiling.
-const NUMERIC_FORMATS: &[&str] = &[
-    "int", "int8", "int16", "int32", "int64", "int128", "uint", "uint8", "uint16", "uint32",
-    "uint64", "uint128", "float", "double",
+    "not",
+    "if",
+    "then",
+    "else",
+    "uniqueItems",
+    "contains",
+    "minContains",
+    "maxContains",
+    "propertyNames",
+    "dependentRequired",
+    "dependentSchemas",
+    "dependencies",
+    "unevaluatedProperties",
+    "unevaluatedItems",
+    "$dynamicRef",
+    "$dynamicAnchor",
+    "$recursiveRef",
+    "$recursiveAnchor",
+    "contentSchema",
+    "$vocabulary",
 ];
 
 /// A schema the grammar engine cannot compile.
@@ -64,7 +94,11 @@ fn check_node(node: &Value, at: &mut String) -> Result<(), JsonSchemaError> {
     if let Some(keyword) = map.keys().find(|k| UNSUPPORTED.contains(&k.as_str())) {
         return Err(JsonSchemaError::UnsupportedKeyword {
             keyword: keyword.clone(),
-            at: if at.is_empty() { "/".into() } else { at.clone() },
+            at: if at.is_empty() {
+                "/".into()
+            } else {
+                at.clone()
+            },
         });
     }
     for (key, value) in map {
@@ -74,14 +108,12 @@ fn check_node(node: &Value, at: &mut String) -> Result<(), JsonSchemaError> {
         let result = match key.as_str() {
             // A map from names to subschemas.
             "properties" | "patternProperties" | "$defs" | "definitions" => {
-                for_each_entry(value, at, |v, at| check_node(v, at))
+                for_each_child(value, at, check_node)
             }
             // A list of subschemas.
-            "anyOf" | "oneOf" | "allOf" | "prefixItems" => {
-                for_each_item(value, at, |v, at| check_node(v, at))
-            }
+            "anyOf" | "oneOf" | "allOf" | "prefixItems" => for_each_child(value, at, check_node),
             // One subschema, or (`items` in drafts before 2020-12) a list of them.
-            "items" if value.is_array() => for_each_item(value, at, |v, at| check_node(v, at)),
+            "items" if value.is_array() => for_each_child(value, at, check_node),
             "items" | "additionalItems" | "additionalProperties" => check_node(value, at),
             _ => Ok(()),
         };
@@ -91,65 +123,35 @@ fn check_node(node: &Value, at: &mut String) -> Result<(), JsonSchemaError> {
     Ok(())
 }
 
-fn for_each_entry(
+/// Calls `f` on each subschema of a map (`properties`, `$defs`) or list (`anyOf`), with `at`
+/// extended by the entry's name or index.
+fn for_each_child(
     value: &Value,
     at: &mut String,
     mut f: impl FnMut(&Value, &mut String) -> Result<(), JsonSchemaError>,
 ) -> Result<(), JsonSchemaError> {
-    if let Value::Object(map) = value {
-        for (name, sub) in map {
-            let mark = at.len();
-            at.push('/');
-            at.push_str(&escape_pointer(name));
-            let r = f(sub, at);
-            at.truncate(mark);
-            r?;
-        }
-    }
-    Ok(())
-}
-
-fn for_each_item(
-    value: &Value,
-    at: &mut String,
-    mut f: impl FnMut(&Value, &mut String) -> Result<(), JsonSchemaError>,
-) -> Result<(), JsonSchemaError> {
-    if let Value::Array(items) = value {
-        for (i, sub) in items.iter().enumerate() {
-            let mark = at.len();
-            at.push('/');
-            at.push_str(&i.to_string());
-            let r = f(sub, at);
-            at.truncate(mark);
-            r?;
-        }
+    let children: Vec<(String, &Value)> = match value {
+        Value::Object(map) => map.iter().map(|(k, v)| (escape_pointer(k), v)).collect(),
+        Value::Array(items) => items
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i.to_string(), v))
+            .collect(),
+        _ => Vec::new(),
+    };
+    for (name, sub) in children {
+        let mark = at.len();
+        at.push('/');
+        at.push_str(&name);
+        let r = f(sub, at);
+        at.truncate(mark);
+        r?;
     }
     Ok(())
 }
 
 fn escape_pointer(key: &str) -> String {
     key.replace('~', "~0").replace('/', "~1")
-}
-
-/// Removes machine-type `format`s from integer and number schemas (see [`NUMERIC_FORMATS`]),
-/// everywhere in the document.
-pub fn drop_numeric_formats(schema: &mut Value) {
-    match schema {
-        Value::Object(map) => {
-            let numeric_format = map
-                .get("format")
-                .and_then(Value::as_str)
-                .is_some_and(|f| NUMERIC_FORMATS.contains(&f));
-            if numeric_format {
-                map.remove("format");
-            }
-            for value in map.values_mut() {
-                drop_numeric_formats(value);
-            }
-        }
-        Value::Array(items) => items.iter_mut().for_each(drop_numeric_formats),
-        _ => {}
-    }
 }
 
 /// Closes every object schema that lists `properties` but says nothing about other keys
@@ -197,12 +199,16 @@ fn close_node(node: &mut Value, in_all_of: bool, composed: &[String]) {
         match key.as_str() {
             "allOf" => {
                 if let Value::Array(branches) = value {
-                    branches.iter_mut().for_each(|b| close_node(b, true, composed));
+                    branches
+                        .iter_mut()
+                        .for_each(|b| close_node(b, true, composed));
                 }
             }
             "properties" | "patternProperties" => {
                 if let Value::Object(entries) = value {
-                    entries.values_mut().for_each(|v| close_node(v, false, composed));
+                    entries
+                        .values_mut()
+                        .for_each(|v| close_node(v, false, composed));
                 }
             }
             "$defs" | "definitions" => {
@@ -214,9 +220,9 @@ fn close_node(node: &mut Value, in_all_of: bool, composed: &[String]) {
                 }
             }
             "anyOf" | "oneOf" | "prefixItems" | "items" => match value {
-                Value::Array(branches) => {
-                    branches.iter_mut().for_each(|b| close_node(b, false, composed))
-                }
+                Value::Array(branches) => branches
+                    .iter_mut()
+                    .for_each(|b| close_node(b, false, composed)),
                 other => close_node(other, false, composed),
             },
             "additionalProperties" | "additionalItems" => close_node(value, false, composed),
@@ -224,6 +230,9 @@ fn close_node(node: &mut Value, in_all_of: bool, composed: &[String]) {
         }
     }
 }
+
+/// The key llguidance reads its JSON compile options from, inside the schema.
+pub(crate) const OPTIONS_KEY: &str = "x-guidance";
 
 /// How the generated document is laid out. Whitespace is fixed rather than free so a small
 /// model cannot wander into runaway newlines, and so the grammar forces every separator (which
@@ -238,6 +247,14 @@ pub enum JsonLayout {
 }
 
 impl JsonLayout {
+    /// Writes this layout into `schema` (as llguidance's `x-guidance` options), so it travels
+    /// with the schema in [`crate::engine::GenerateOptions::json_schema`].
+    pub fn apply_to(self, schema: &mut Value) {
+        if let Some(map) = schema.as_object_mut() {
+            map.insert(OPTIONS_KEY.into(), self.compile_options());
+        }
+    }
+
     /// The llguidance compile options (`x-guidance`) for this layout.
     pub(crate) fn compile_options(self) -> Value {
         let (item, key) = match self {
@@ -265,37 +282,58 @@ pub enum SchemaEditError {
     #[error("no allowed values were given for `{pointer}`; an empty enum matches nothing")]
     EmptyEnum { pointer: String },
     #[error("minItems {min} is above maxItems {max} at `{pointer}`")]
-    BadBounds { pointer: String, min: usize, max: usize },
+    BadBounds {
+        pointer: String,
+        min: usize,
+        max: usize,
+    },
 }
 
-fn node_mut<'a>(schema: &'a mut Value, pointer: &str) -> Result<&'a mut Map<String, Value>, SchemaEditError> {
+fn node_mut<'a>(
+    schema: &'a mut Value,
+    pointer: &str,
+) -> Result<&'a mut Map<String, Value>, SchemaEditError> {
     let node = if pointer.is_empty() || pointer == "/" {
         schema
     } else {
         schema
             .pointer_mut(pointer)
-            .ok_or_else(|| SchemaEditError::NoSuchNode { pointer: pointer.into() })?
+            .ok_or_else(|| SchemaEditError::NoSuchNode {
+                pointer: pointer.into(),
+            })?
     };
     node.as_object_mut()
-        .ok_or_else(|| SchemaEditError::NotASchema { pointer: pointer.into() })
+        .ok_or_else(|| SchemaEditError::NotASchema {
+            pointer: pointer.into(),
+        })
 }
 
 /// Restricts the node at `pointer` to the given values (e.g. the object ids of a scene).
-pub fn restrict_enum<I, V>(schema: &mut Value, pointer: &str, values: I) -> Result<(), SchemaEditError>
+pub fn restrict_enum<I, V>(
+    schema: &mut Value,
+    pointer: &str,
+    values: I,
+) -> Result<(), SchemaEditError>
 where
     I: IntoIterator<Item = V>,
     V: Into<Value>,
 {
     let values: Vec<Value> = values.into_iter().map(Into::into).collect();
     if values.is_empty() {
-        return Err(SchemaEditError::EmptyEnum { pointer: pointer.into() });
+        return Err(SchemaEditError::EmptyEnum {
+            pointer: pointer.into(),
+        });
     }
     node_mut(schema, pointer)?.insert("enum".into(), Value::Array(values));
     Ok(())
 }
 
 /// Fixes the node at `pointer` to one value.
-pub fn set_const(schema: &mut Value, pointer: &str, value: impl Into<Value>) -> Result<(), SchemaEditError> {
+pub fn set_const(
+    schema: &mut Value,
+    pointer: &str,
+    value: impl Into<Value>,
+) -> Result<(), SchemaEditError> {
     node_mut(schema, pointer)?.insert("const".into(), value.into());
     Ok(())
 }
@@ -309,7 +347,11 @@ pub fn set_item_bounds(
 ) -> Result<(), SchemaEditError> {
     if let (Some(min), Some(max)) = (min_items, max_items) {
         if min > max {
-            return Err(SchemaEditError::BadBounds { pointer: pointer.into(), min, max });
+            return Err(SchemaEditError::BadBounds {
+                pointer: pointer.into(),
+                min,
+                max,
+            });
         }
     }
     let node = node_mut(schema, pointer)?;
@@ -350,7 +392,10 @@ mod tests {
         let err = check_supported(&schema).unwrap_err();
         assert_eq!(
             err,
-            JsonSchemaError::UnsupportedKeyword { keyword: "not".into(), at: "/$defs/A/anyOf/1".into() }
+            JsonSchemaError::UnsupportedKeyword {
+                keyword: "not".into(),
+                at: "/$defs/A/anyOf/1".into()
+            }
         );
     }
 
@@ -359,17 +404,6 @@ mod tests {
         // A property called `not` is a name, not the keyword.
         let schema = json!({"type": "object", "properties": {"not": {"type": "string"}, "if": {}}});
         assert_eq!(check_supported(&schema), Ok(()));
-    }
-
-    #[test]
-    fn numeric_formats_are_dropped_and_text_formats_kept() {
-        let mut schema = json!({"properties": {
-            "n": {"type": "integer", "format": "uint32", "minimum": 0},
-            "d": {"type": "string", "format": "date"}
-        }});
-        drop_numeric_formats(&mut schema);
-        assert_eq!(schema["properties"]["n"], json!({"type": "integer", "minimum": 0}));
-        assert_eq!(schema["properties"]["d"]["format"], "date");
     }
 
     #[test]
@@ -391,9 +425,15 @@ mod tests {
         assert_eq!(schema["additionalProperties"], false);
         assert_eq!(schema["properties"]["a"]["additionalProperties"], false);
         assert_eq!(schema["properties"]["open"]["additionalProperties"], true);
-        assert!(schema["properties"]["map"].get("additionalProperties").is_none());
-        assert!(schema["properties"]["both"]["allOf"][1].get("additionalProperties").is_none());
-        assert!(schema["$defs"]["Part"].get("additionalProperties").is_none());
+        assert!(schema["properties"]["map"]
+            .get("additionalProperties")
+            .is_none());
+        assert!(schema["properties"]["both"]["allOf"][1]
+            .get("additionalProperties")
+            .is_none());
+        assert!(schema["$defs"]["Part"]
+            .get("additionalProperties")
+            .is_none());
         assert_eq!(schema["$defs"]["Alone"]["additionalProperties"], false);
     }
 
@@ -410,7 +450,9 @@ mod tests {
         );
         assert_eq!(
             restrict_enum(&mut schema, "/properties/nope", ["a"]),
-            Err(SchemaEditError::NoSuchNode { pointer: "/properties/nope".into() })
+            Err(SchemaEditError::NoSuchNode {
+                pointer: "/properties/nope".into()
+            })
         );
         assert!(matches!(
             restrict_enum(&mut schema, "/properties/ids", Vec::<String>::new()),

@@ -39,7 +39,11 @@ pub struct EngineTokEnv {
 impl EngineTokEnv {
     /// Builds the trie for a model whose output head has `vocab_size` ids (at least the
     /// tokenizer's vocabulary) and whose generation ends at `stop_tokens` (EOS first).
-    pub fn new(tokenizer: &Tokenizer, stop_tokens: &[u32], vocab_size: usize) -> Result<Self, String> {
+    pub fn new(
+        tokenizer: &Tokenizer,
+        stop_tokens: &[u32],
+        vocab_size: usize,
+    ) -> Result<Self, String> {
         if vocab_size < tokenizer.vocab_size() {
             return Err(format!(
                 "the model's vocabulary ({vocab_size} ids) is smaller than its tokenizer's ({})",
@@ -47,12 +51,16 @@ impl EngineTokEnv {
             ));
         }
         let Some(&eos) = stop_tokens.first() else {
-            return Err("the model has no end-of-sequence or end-of-turn token, so a \
+            return Err(
+                "the model has no end-of-sequence or end-of-turn token, so a \
                         constrained document could never end"
-                .into());
+                    .into(),
+            );
         };
         if let Some(&bad) = stop_tokens.iter().find(|&&t| t as usize >= vocab_size) {
-            return Err(format!("stop token {bad} is outside the vocabulary ({vocab_size} ids)"));
+            return Err(format!(
+                "stop token {bad} is outside the vocabulary ({vocab_size} ids)"
+            ));
         }
         let words: Vec<Vec<u8>> = (0..vocab_size as u32)
             .map(|id| trie_token_bytes(tokenizer, id))
