@@ -1,1 +1,97 @@
-fn main() {}
+//! Engine benchmarks (`cargo bench --bench engine`).
+//!
+//! 1. End to end, per GGUF model at 1 and 2 threads: prompt processing of a 300-token prompt
+//!    and decoding of 128 tokens, via `retask bench` (one process per thread count, since the
+//!    thread pools are sized once per process; set LLAMA_BENCH to compare with llama.cpp).
+//! 2. Internals at the current thread count: our block kernels vs candle's QMatMul on the same
+//!    matrices (decode m=1 and prompt m=64), the sampler over each vocabulary, the tokenizer.
+
+use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
+use candle_core::{Device, Module, Tensor};
+use retask::engine::quant::{BlockFormat, BlockMatrix, QuantizedRows};
+use retask::engine::sampler::{Sampler, SamplingOptions};
+use std::time::Instant;
+
+fn time_us(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let started = Instant::now();
+    for _ in 0..reps {
+        f();
+    }
+    started.elapsed().as_secs_f64() * 1e6 / reps as f64
+}
+
+fn kernels() {
+    println!("\n## Block kernels vs candle QMatMul ({} threads), 1536 x 576 weights", rayon::current_num_threads());
+    println!("{:<6} {:>4} {:>12} {:>12} {:>8}", "format", "m", "ours µs", "candle µs", "speedup");
+    let (n, k) = (1536, 576);
+    let w: Vec<f32> = (0..n * k).map(|i| ((i * 7919 % 2003) as f32 / 1001.0) - 1.0).collect();
+    let wt = Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap();
+    for (dtype, format) in [
+        (GgmlDType::Q4_0, BlockFormat::Q4_0),
+        (GgmlDType::Q4_1, BlockFormat::Q4_1),
+        (GgmlDType::Q5_0, BlockFormat::Q5_0),
+        (GgmlDType::Q8_0, BlockFormat::Q8_0),
+    ] {
+        let q = QTensor::quantize(&wt, dtype).unwrap();
+        let ours = BlockMatrix::new(format, n, k, q.data().unwrap().into_owned()).unwrap();
+        let theirs = QMatMul::from_qtensor(q).unwrap();
+        for m in [1usize, 64] {
+            let x: Vec<f32> = (0..m * k).map(|i| ((i * 31 % 97) as f32 / 48.0) - 1.0).collect();
+            let xt = Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap();
+            let reps = if m == 1 { 400 } else { 20 };
+            let mut xq = QuantizedRows::default();
+            let mut out = vec![0f32; m * n];
+            let t_ours = time_us(reps, || {
+                xq.quantize(&x, m, k);
+                ours.matmul(&xq, &mut out);
+            });
+            let t_candle = time_us(reps, || {
+                let _ = theirs.forward(&xt).unwrap();
+            });
+            println!("{:<6} {:>4} {:>12.1} {:>12.1} {:>7.2}x", format!("{format:?}"), m, t_ours, t_candle, t_candle / t_ours);
+        }
+    }
+}
+
+fn sampler() {
+    println!("\n## Sampler (µs per token)");
+    for vocab in [49_152usize, 262_144] {
+        let logits: Vec<f32> = (0..vocab).map(|i| ((i * 7919 % 10007) as f32) / 1000.0).collect();
+        for (name, options) in [
+            ("greedy", SamplingOptions::greedy()),
+            ("top-k 40 + top-p 0.95", SamplingOptions::default()),
+            ("top-p 0.9 only", SamplingOptions { top_k: 0, top_p: 0.9, ..SamplingOptions::default() }),
+        ] {
+            let mut s = Sampler::new(options);
+            let us = time_us(200, || {
+                std::hint::black_box(s.sample(&logits));
+            });
+            println!("vocab {vocab:>7}  {name:<24} {us:>8.1}");
+        }
+    }
+}
+
+fn end_to_end() {
+    println!("\n## End to end (retask bench: pp300 and tg128, 3 repetitions)");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(["bench", "--model", "smollm2-135m-instruct,gemma3-270m", "--threads", "1,2"])
+        .status()
+        .expect("run retask bench");
+    assert!(status.success(), "retask bench failed");
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; any other argument selects sections by name.
+    let wanted: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let run = |name: &str| wanted.is_empty() || wanted.iter().any(|w| name.contains(w.as_str()));
+    if run("kernels") {
+        kernels();
+    }
+    if run("sampler") {
+        sampler();
+    }
+    if run("end_to_end") {
+        end_to_end();
+    }
+}

@@ -157,6 +157,7 @@ fn json_row(r: &BenchResult, reference: Option<&Reference>) -> Value {
         row["constrained_decode_tps"] = json!(c.constrained_decode_tps.mean);
         row["mask_us_mean"] = json!(c.mask_us_mean);
         row["mask_us_p99"] = json!(c.mask_us_p99);
+        row["constraint_share_of_decode"] = json!(c.constraint_share);
     }
     if let Some(x) = reference {
         row["llama_cpp_prompt_tps"] = json!(x.prompt_tps.0);
@@ -173,7 +174,7 @@ fn print_table(rows: &[(BenchResult, Option<Reference>)]) {
         header += &format!(" {:>18} {:>18} {:>7} {:>7}", "llama.cpp pp", "llama.cpp tg", "pp x", "tg x");
     }
     if with_json {
-        header += &format!(" {:>12} {:>12} {:>9} {:>9}", "chat tg", "json tg", "mask µs", "p99 µs");
+        header += &format!(" {:>12} {:>12} {:>9} {:>9} {:>9}", "chat tg", "json tg", "mask µs", "p99 µs", "overhead");
     }
     println!("{header}");
     for (r, reference) in rows {
@@ -196,8 +197,12 @@ fn print_table(rows: &[(BenchResult, Option<Reference>)]) {
         }
         if let Some(c) = &r.constrained {
             line += &format!(
-                " {:>12.1} {:>12.1} {:>9.1} {:>9.1}",
-                c.unconstrained_decode_tps.mean, c.constrained_decode_tps.mean, c.mask_us_mean, c.mask_us_p99
+                " {:>12.1} {:>12.1} {:>9.1} {:>9.1} {:>8.2}%",
+                c.unconstrained_decode_tps.mean,
+                c.constrained_decode_tps.mean,
+                c.mask_us_mean,
+                c.mask_us_p99,
+                c.constraint_share * 100.0
             );
         }
         println!("{line}");

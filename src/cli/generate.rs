@@ -44,6 +44,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let json_schema = args.json_schema.as_ref().map(read_schema).transpose()?;
+    if let Some(schema) = &json_schema {
+        // Refuse an unsupported schema before spending time on loading the model.
+        retask::engine::json::check_supported(schema)?;
+    }
     let mut llm = load_llm(&args.model)?;
     let prompt = if args.raw {
         Prompt::Raw(args.prompt.clone())

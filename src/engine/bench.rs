@@ -59,6 +59,9 @@ pub struct ConstrainedFigures {
     pub mask_us_mean: f64,
     pub mask_us_p99: f64,
     pub tokens_per_run: f64,
+    /// Share of the constrained runs' decode time spent in the constraint: the overhead
+    /// figure (tokens/s above also counts grammar-forced tokens, which need no sampling).
+    pub constraint_share: f64,
 }
 
 /// The result for one model at one thread count.
@@ -157,6 +160,7 @@ fn constrained_figures(
     let mut constrained = Vec::new();
     let mut mask_us = Vec::new();
     let mut tokens = 0usize;
+    let (mut constraint_secs, mut decode_secs) = (0.0, 0.0);
     for rep in 0..config.repetitions {
         let sampling = SamplingOptions {
             seed: rep as u64,
@@ -180,6 +184,8 @@ fn constrained_figures(
         ))?;
         constrained.push(g.stats.decode_tps());
         tokens += g.stats.generated_tokens;
+        constraint_secs += g.stats.constraint_seconds;
+        decode_secs += g.stats.decode_seconds;
         mask_us.extend(g.stats.constraint_us_per_token.iter().map(|&x| x as f64));
     }
     mask_us.sort_by(f64::total_cmp);
@@ -193,5 +199,6 @@ fn constrained_figures(
         mask_us_mean: MeanSd::of(&mask_us).mean,
         mask_us_p99: p99,
         tokens_per_run: tokens as f64 / config.repetitions.max(1) as f64,
+        constraint_share: if decode_secs > 0.0 { constraint_secs / decode_secs } else { 0.0 },
     })
 }

@@ -50,6 +50,8 @@ pub enum EngineError {
     Options(String),
     #[error(transparent)]
     Constraint(#[from] super::constraint::ConstraintError),
+    #[error(transparent)]
+    JsonSchema(#[from] super::json::JsonSchemaError),
     #[error("tensor computation failed: {0}")]
     Candle(#[from] candle_core::Error),
 }

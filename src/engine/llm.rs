@@ -558,6 +558,7 @@ impl Sequence<'_> {
                 let room = self.options.max_tokens.saturating_sub(self.generated.len() + 1);
                 for &f in forced.iter().take(room) {
                     c.commit(f)?;
+                    self.sampler.skip_draw();
                     new_tokens.push(f);
                     self.forced += 1;
                 }

@@ -116,33 +116,32 @@ impl Sampler {
             k => k.min(vocab),
         };
         let top_p = self.options.top_p;
-        // Candidate set: the k best, or (top-p only) a set grown until it holds top_p mass.
-        let mut width = if k < vocab { k } else if top_p < 1.0 { 64.min(vocab) } else { vocab };
+        // Candidate set: the k best, or (top-p only) a set grown until it holds top_p mass of
+        // the whole distribution (its normaliser computed once).
+        let mut width = if k < vocab { k } else if top_p < 1.0 { 256.min(vocab) } else { vocab };
+        let max = logits.iter().fold(f32::NEG_INFINITY, |m, &l| m.max(l));
+        if max == f32::NEG_INFINITY {
+            return argmax(logits);
+        }
+        let z_all: f64 = if k == vocab && top_p < 1.0 {
+            logits.iter().map(|&l| (((l - max) * inv_t) as f64).exp()).sum()
+        } else {
+            0.0
+        };
         loop {
             self.select_top(logits, width);
-            let max = self.candidates[0].1;
-            if max == f32::NEG_INFINITY {
-                return argmax(logits);
-            }
-            let mass_outside = if width < vocab && k == vocab {
-                // Does the selected set already cover top_p of the full distribution?
-                let z_all: f64 = logits
-                    .iter()
-                    .map(|&l| (((l - max) * inv_t) as f64).exp())
-                    .sum();
-                let z_sel: f64 = self
-                    .candidates
-                    .iter()
-                    .map(|&(_, l)| (((l - max) * inv_t) as f64).exp())
-                    .sum();
-                1.0 - z_sel / z_all
-            } else {
-                0.0
-            };
-            if mass_outside <= 1.0 - top_p as f64 || width == vocab || k < vocab {
+            if k < vocab || width == vocab || top_p >= 1.0 {
                 break;
             }
-            width = (width * 4).min(vocab);
+            let z_sel: f64 = self
+                .candidates
+                .iter()
+                .map(|&(_, l)| (((l - max) * inv_t) as f64).exp())
+                .sum();
+            if z_sel / z_all >= top_p as f64 {
+                break;
+            }
+            width = (width * 8).min(vocab);
         }
         // Softmax over the candidates (sorted by descending logit), then the top-p cut.
         let max = self.candidates[0].1;
@@ -173,6 +172,15 @@ impl Sampler {
             }
         }
         self.candidates[keep - 1].0
+    }
+
+    /// Consumes the random draw a sample would have used, without sampling. The decode loop
+    /// calls it for tokens a grammar forces, so a constrained run stays in step with an
+    /// unconstrained one on the same seed while the model's own choices are valid.
+    pub fn skip_draw(&mut self) {
+        if self.options.temperature > 0.0 {
+            let _: f64 = self.rng.random();
+        }
     }
 
     /// Fills `candidates` with the `width` highest logits, sorted descending (ties by id).

@@ -31,7 +31,7 @@ pub use schema::{
 };
 
 use super::constraint::TokenConstraint;
-use super::error::{EngineError, Result};
+use super::error::Result;
 use super::tokenizer::Tokenizer;
 
 /// Compiles `schema` into a constraint over the vocabulary of a model whose output head has
@@ -47,8 +47,3 @@ pub fn compile_json_schema(
     Ok(Box::new(factory.compile(schema)?))
 }
 
-impl From<JsonSchemaError> for EngineError {
-    fn from(e: JsonSchemaError) -> EngineError {
-        EngineError::Options(e.to_string())
-    }
-}
