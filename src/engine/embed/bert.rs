@@ -87,7 +87,7 @@ impl BertConfig {
             .map_err(|message| bad("hidden_act", message))?;
         if self.hidden_size == 0
             || self.num_attention_heads == 0
-            || self.hidden_size % self.num_attention_heads != 0
+            || !self.hidden_size.is_multiple_of(self.num_attention_heads)
         {
             return Err(bad(
                 "num_attention_heads",
