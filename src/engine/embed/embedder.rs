@@ -229,11 +229,26 @@ fn passes(token_ids: &[Vec<u32>], budget: usize) -> Vec<&[Vec<u32>]> {
     groups
 }
 
-/// Cuts the sequences into at most `parts` consecutive runs of roughly equal token counts.
+/// Cuts the sequences into at most `parts` non-empty consecutive runs of roughly equal token
+/// counts: a sequence joins the current run while its middle token falls before the run's
+/// share of the total.
 fn split_by_tokens(pass: &[Vec<u32>], parts: usize) -> Vec<&[Vec<u32>]> {
+    let parts = parts.max(1);
     let total = token_count(pass);
-    let target = total.div_ceil(parts.max(1)).max(1);
-    passes(pass, target)
+    let mut runs = Vec::with_capacity(parts);
+    let (mut start, mut end, mut used) = (0, 0, 0);
+    for run in 1..parts {
+        let goal = total * run / parts;
+        while end < pass.len() && used + pass[end].len() / 2 < goal {
+            used += pass[end].len();
+            end += 1;
+        }
+        runs.push(&pass[start..end]);
+        start = end;
+    }
+    runs.push(&pass[start..]);
+    runs.retain(|run| !run.is_empty());
+    runs
 }
 
 fn token_count(sequences: &[Vec<u32>]) -> usize {
@@ -390,6 +405,22 @@ mod tests {
             .map(|p| p.iter().map(Vec::len).collect())
             .collect();
         assert_eq!(lens, vec![vec![3, 4], vec![2], vec![9], vec![1]]);
+    }
+
+    #[test]
+    fn split_by_tokens_makes_balanced_runs_and_no_more_than_asked() {
+        let lengths = |runs: Vec<&[Vec<u32>]>| -> Vec<usize> {
+            runs.iter().map(|r| token_count(r)).collect()
+        };
+        let even: Vec<Vec<u32>> = (0..32).map(|i| vec![0; 7 + i % 3]).collect();
+        let halves = lengths(split_by_tokens(&even, 2));
+        assert_eq!(halves.len(), 2);
+        assert!(halves[0].abs_diff(halves[1]) <= 9, "{halves:?}");
+        assert_eq!(lengths(split_by_tokens(&even, 1)), vec![token_count(&even)]);
+        // Fewer sequences than parts: one run per sequence, none empty.
+        let two = vec![vec![0; 5], vec![0; 9]];
+        assert_eq!(lengths(split_by_tokens(&two, 4)), vec![5, 9]);
+        assert!(split_by_tokens(&[], 2).is_empty());
     }
 
     #[test]
