@@ -6,10 +6,15 @@
 use super::{BlockFormat, QuantizedRows, BLOCK};
 use half::f16;
 
-/// A row-dot kernel: `(weight row bytes, activations, activation row) -> Σ w·x`.
-pub type RowDot = fn(&[u8], &QuantizedRows, usize) -> f32;
+/// Row-dot kernels for one format: `(weight row bytes, activations, first activation row)` →
+/// `Σ w·x` for that row, or for it and the next three.
+#[derive(Clone, Copy)]
+pub struct RowDots {
+    pub one: fn(&[u8], &QuantizedRows, usize) -> f32,
+    pub four: fn(&[u8], &QuantizedRows, usize) -> [f32; 4],
+}
 
-pub fn select(format: BlockFormat) -> RowDot {
+pub fn select(format: BlockFormat) -> RowDots {
     #[cfg(target_arch = "x86_64")]
     {
         static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
@@ -17,20 +22,29 @@ pub fn select(format: BlockFormat) -> RowDot {
             std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         });
         if avx2 {
+            use avx2::{dot_rows, Q4_0, Q4_1, Q5_0, Q8_0};
             return match format {
                 // SAFETY (all four): only selected when the CPU has AVX2 and FMA.
-                BlockFormat::Q4_0 => |w, x, r| unsafe { avx2::dot_q4_0(w, x, r) },
-                BlockFormat::Q4_1 => |w, x, r| unsafe { avx2::dot_q4_1(w, x, r) },
-                BlockFormat::Q5_0 => |w, x, r| unsafe { avx2::dot_q5_0(w, x, r) },
-                BlockFormat::Q8_0 => |w, x, r| unsafe { avx2::dot_q8_0(w, x, r) },
+                BlockFormat::Q4_0 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q4_0, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q4_0, 4>(w, x, r) } },
+                BlockFormat::Q4_1 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q4_1, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q4_1, 4>(w, x, r) } },
+                BlockFormat::Q5_0 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q5_0, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q5_0, 4>(w, x, r) } },
+                BlockFormat::Q8_0 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q8_0, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q8_0, 4>(w, x, r) } },
             };
         }
     }
+    macro_rules! portable {
+        ($f:expr) => {
+            RowDots {
+                one: |w, x, r| scalar($f, w, x, r),
+                four: |w, x, r| std::array::from_fn(|i| scalar($f, w, x, r + i)),
+            }
+        };
+    }
     match format {
-        BlockFormat::Q4_0 => |w, x, r| scalar(BlockFormat::Q4_0, w, x, r),
-        BlockFormat::Q4_1 => |w, x, r| scalar(BlockFormat::Q4_1, w, x, r),
-        BlockFormat::Q5_0 => |w, x, r| scalar(BlockFormat::Q5_0, w, x, r),
-        BlockFormat::Q8_0 => |w, x, r| scalar(BlockFormat::Q8_0, w, x, r),
+        BlockFormat::Q4_0 => portable!(BlockFormat::Q4_0),
+        BlockFormat::Q4_1 => portable!(BlockFormat::Q4_1),
+        BlockFormat::Q5_0 => portable!(BlockFormat::Q5_0),
+        BlockFormat::Q8_0 => portable!(BlockFormat::Q8_0),
     }
 }
 
@@ -75,7 +89,12 @@ pub fn scalar(format: BlockFormat, w: &[u8], x: &QuantizedRows, r: usize) -> f32
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{half_at, QuantizedRows, BLOCK};
+    //! One generic kernel: a block format says how to expand a block to 32 bytes and how its
+    //! offset enters; the kernel dots one weight row with `R` activation rows, so a block is
+    //! expanded once per `R` rows (R = 1 for decode, 4 for prompt processing).
+
+    use super::{QuantizedRows, BLOCK};
+    use half::f16;
     use std::arch::x86_64::*;
 
     #[inline]
@@ -85,6 +104,11 @@ mod avx2 {
         let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
         let s = _mm_add_ss(s, _mm_movehdup_ps(s));
         _mm_cvtss_f32(s)
+    }
+
+    #[inline]
+    unsafe fn half(p: *const u8) -> f32 {
+        f16::from_bits(u16::from_le_bytes([*p, *p.add(1)])).to_f32()
     }
 
     /// 16 bytes of nibbles → 32 bytes 0..15: low nibbles (values 0..16) then high nibbles.
@@ -110,94 +134,93 @@ mod avx2 {
         _mm256_cmpeq_epi8(bytes, _mm256_set1_epi64x(-1))
     }
 
-    /// Σ u·q over 32 bytes as 8 float lanes.
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn unsigned_dot(u: __m256i, q: __m256i) -> __m256 {
-        let p16 = _mm256_maddubs_epi16(u, q);
-        _mm256_cvtepi32_ps(_mm256_madd_epi16(p16, _mm256_set1_epi16(1)))
+    /// How a block's 32 weights are expanded and corrected.
+    pub enum Offset {
+        /// `w = d·u + m`: add `m · (dx·Σq)`.
+        Min(f32),
+        /// `w = d·(u − c)`: subtract `c·Σq` before scaling.
+        Centre(i32),
+        /// Signed weights (`u` holds them as i8): multiply with the sign trick.
+        Signed,
     }
 
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn load_q(x: &QuantizedRows, block: usize) -> __m256i {
-        _mm256_loadu_si256(x.values.as_ptr().add(block * BLOCK) as *const __m256i)
+    pub trait Format {
+        const BYTES: usize;
+        /// Expands the block at `p`: (weights as bytes, scale d, offset).
+        unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset);
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn dot_q4_1(w: &[u8], x: &QuantizedRows, r: usize) -> f32 {
-        let nb = x.blocks_per_row;
-        debug_assert!(w.len() >= nb * 20);
-        let mut acc = _mm256_setzero_ps();
-        let mut offset = 0f32;
-        for b in 0..nb {
-            let blk = w.as_ptr().add(b * 20);
-            let xb = r * nb + b;
-            let blk_s = std::slice::from_raw_parts(blk, 4);
-            let (d, m) = (half_at(blk_s, 0), half_at(blk_s, 2));
-            let p = unsigned_dot(nibbles(blk.add(4)), load_q(x, xb));
-            acc = _mm256_fmadd_ps(_mm256_set1_ps(d * *x.scale.get_unchecked(xb)), p, acc);
-            offset += m * *x.scaled_sum.get_unchecked(xb);
+    pub struct Q4_0;
+    pub struct Q4_1;
+    pub struct Q5_0;
+    pub struct Q8_0;
+
+    impl Format for Q4_0 {
+        const BYTES: usize = 18;
+        #[inline(always)]
+        unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset) {
+            (nibbles(p.add(2)), half(p), Offset::Centre(8))
         }
-        hsum(acc) + offset
     }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn dot_q4_0(w: &[u8], x: &QuantizedRows, r: usize) -> f32 {
-        let nb = x.blocks_per_row;
-        debug_assert!(w.len() >= nb * 18);
-        let mut acc = _mm256_setzero_ps();
-        let mut offset = 0f32;
-        for b in 0..nb {
-            let blk = w.as_ptr().add(b * 18);
-            let xb = r * nb + b;
-            let d = half_at(std::slice::from_raw_parts(blk, 2), 0);
-            let p = unsigned_dot(nibbles(blk.add(2)), load_q(x, xb));
-            let dd = d * *x.scale.get_unchecked(xb);
-            acc = _mm256_fmadd_ps(_mm256_set1_ps(dd), p, acc);
-            offset -= dd * (8 * *x.sum.get_unchecked(xb)) as f32;
+    impl Format for Q4_1 {
+        const BYTES: usize = 20;
+        #[inline(always)]
+        unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset) {
+            (nibbles(p.add(4)), half(p), Offset::Min(half(p.add(2))))
         }
-        hsum(acc) + offset
     }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn dot_q5_0(w: &[u8], x: &QuantizedRows, r: usize) -> f32 {
-        let nb = x.blocks_per_row;
-        debug_assert!(w.len() >= nb * 22);
-        let mut acc = _mm256_setzero_ps();
-        let mut offset = 0f32;
-        let high = _mm256_set1_epi8(0x10);
-        for b in 0..nb {
-            let blk = w.as_ptr().add(b * 22);
-            let xb = r * nb + b;
-            let head = std::slice::from_raw_parts(blk, 6);
-            let d = half_at(head, 0);
-            let qh = u32::from_le_bytes([head[2], head[3], head[4], head[5]]);
-            let u = _mm256_or_si256(nibbles(blk.add(6)), _mm256_and_si256(bits_to_bytes(qh), high));
-            let p = unsigned_dot(u, load_q(x, xb));
-            let dd = d * *x.scale.get_unchecked(xb);
-            acc = _mm256_fmadd_ps(_mm256_set1_ps(dd), p, acc);
-            offset -= dd * (16 * *x.sum.get_unchecked(xb)) as f32;
+    impl Format for Q5_0 {
+        const BYTES: usize = 22;
+        #[inline(always)]
+        unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset) {
+            let qh = u32::from_le_bytes([*p.add(2), *p.add(3), *p.add(4), *p.add(5)]);
+            let high = _mm256_and_si256(bits_to_bytes(qh), _mm256_set1_epi8(0x10));
+            (_mm256_or_si256(nibbles(p.add(6)), high), half(p), Offset::Centre(16))
         }
-        hsum(acc) + offset
+    }
+    impl Format for Q8_0 {
+        const BYTES: usize = 34;
+        #[inline(always)]
+        unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset) {
+            (_mm256_loadu_si256(p.add(2) as *const __m256i), half(p), Offset::Signed)
+        }
     }
 
+    /// `Σ w·x` of weight row `w` with activation rows `r0..r0 + R`.
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn dot_q8_0(w: &[u8], x: &QuantizedRows, r: usize) -> f32 {
+    pub unsafe fn dot_rows<F: Format, const R: usize>(w: &[u8], x: &QuantizedRows, r0: usize) -> [f32; R] {
         let nb = x.blocks_per_row;
-        debug_assert!(w.len() >= nb * 34);
-        let mut acc = _mm256_setzero_ps();
+        debug_assert!(w.len() >= nb * F::BYTES && r0 + R <= x.rows);
         let ones = _mm256_set1_epi16(1);
+        let mut acc = [_mm256_setzero_ps(); R];
+        let mut offset = [0f32; R];
         for b in 0..nb {
-            let blk = w.as_ptr().add(b * 34);
-            let xb = r * nb + b;
-            let d = half_at(std::slice::from_raw_parts(blk, 2), 0);
-            let wv = _mm256_loadu_si256(blk.add(2) as *const __m256i);
-            let q = load_q(x, xb);
-            let p16 = _mm256_maddubs_epi16(_mm256_sign_epi8(wv, wv), _mm256_sign_epi8(q, wv));
-            let p = _mm256_cvtepi32_ps(_mm256_madd_epi16(p16, ones));
-            acc = _mm256_fmadd_ps(_mm256_set1_ps(d * *x.scale.get_unchecked(xb)), p, acc);
+            let (u, d, off) = F::expand(w.as_ptr().add(b * F::BYTES));
+            let abs_w = match off {
+                Offset::Signed => _mm256_sign_epi8(u, u),
+                _ => u,
+            };
+            for r in 0..R {
+                let xb = (r0 + r) * nb + b;
+                let q = _mm256_loadu_si256(x.values.as_ptr().add(xb * BLOCK) as *const __m256i);
+                let q = match off {
+                    Offset::Signed => _mm256_sign_epi8(q, u),
+                    _ => q,
+                };
+                let p = _mm256_cvtepi32_ps(_mm256_madd_epi16(_mm256_maddubs_epi16(abs_w, q), ones));
+                let dd = d * *x.scale.get_unchecked(xb);
+                acc[r] = _mm256_fmadd_ps(_mm256_set1_ps(dd), p, acc[r]);
+                match off {
+                    Offset::Min(m) => offset[r] += m * *x.scaled_sum.get_unchecked(xb),
+                    Offset::Centre(c) => offset[r] -= dd * (c * *x.sum.get_unchecked(xb)) as f32,
+                    Offset::Signed => {}
+                }
+            }
         }
-        hsum(acc)
+        let mut out = [0f32; R];
+        for r in 0..R {
+            out[r] = hsum(acc[r]) + offset[r];
+        }
+        out
     }
 }

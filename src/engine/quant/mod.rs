@@ -159,9 +159,17 @@ impl BlockMatrix {
             let out_ptr = &out_ptr;
             for j in start..end {
                 let w = &self.data[j * rb..(j + 1) * rb];
-                for r in 0..m {
-                    let v = kernel(w, x, r);
-                    // SAFETY: every (r, j) is written by exactly one task.
+                // SAFETY (the writes): every (r, j) is written by exactly one task.
+                let mut r = 0;
+                while r + 4 <= m {
+                    let v = (kernel.four)(w, x, r);
+                    for (i, v) in v.into_iter().enumerate() {
+                        unsafe { *out_ptr.0.add((r + i) * n + j) = v };
+                    }
+                    r += 4;
+                }
+                for r in r..m {
+                    let v = (kernel.one)(w, x, r);
                     unsafe { *out_ptr.0.add(r * n + j) = v };
                 }
             }
@@ -264,7 +272,7 @@ mod tests {
             let rb = k / BLOCK * format.block_bytes();
             for j in 0..n {
                 let row = &data[j * rb..(j + 1) * rb];
-                let fast = kernels::select(format)(row, &xq, 0);
+                let fast = (kernels::select(format).one)(row, &xq, 0);
                 let slow = kernels::scalar(format, row, &xq, 0);
                 assert!((fast - slow).abs() <= 1e-3 * slow.abs().max(1.0), "{format:?}: {fast} vs {slow}");
             }
