@@ -386,7 +386,11 @@ impl Llm {
                         cache: &mut s.cache,
                     })
                     .collect();
-                self.model.forward(&mut inputs)?
+                // Run the whole pass on a pool worker: the kernels' parallel loops then start
+                // from inside the pool instead of each paying a cross-thread hand-off and a
+                // futex wake-up from this thread (~200 of them per token).
+                let model = &self.model;
+                rayon::scope(|_| model.forward(&mut inputs))?
             };
             let forward_seconds = started.elapsed().as_secs_f64();
             let logits = logits.to_vec2::<f32>()?;

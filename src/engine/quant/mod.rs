@@ -153,7 +153,7 @@ impl BlockMatrix {
         let chunk = (n / (threads * 4)).clamp(8, 256);
         let out_ptr = SyncPtr(out.as_mut_ptr());
         let kernel = kernels::select(self.format);
-        (0..n.div_ceil(chunk)).into_par_iter().for_each(|c| {
+        let task = |c: usize| {
             let start = c * chunk;
             let end = (start + chunk).min(n);
             let out_ptr = &out_ptr;
@@ -173,7 +173,13 @@ impl BlockMatrix {
                     unsafe { *out_ptr.0.add(r * n + j) = v };
                 }
             }
-        });
+        };
+        let tasks = n.div_ceil(chunk);
+        if threads == 1 {
+            (0..tasks).for_each(task);
+        } else {
+            (0..tasks).into_par_iter().for_each(task);
+        }
     }
 
     /// Dequantizes row `j` (for tests and reference checks).
