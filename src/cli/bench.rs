@@ -69,6 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let threads = if args.threads.is_empty() { vec![default_threads()] } else { args.threads.clone() };
+    eprintln!("bench: {}", retask::engine::simd_report());
     let llama_bench = std::env::var_os("LLAMA_BENCH").map(PathBuf::from);
     let store = open_store(args.home.as_ref())?;
     let exe = std::env::current_exe()?;

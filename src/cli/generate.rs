@@ -49,6 +49,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         retask::engine::json::check_supported(schema)?;
     }
     let mut llm = load_llm(&args.model)?;
+    if std::env::var_os("RETASK_VERBOSE").is_some() {
+        eprintln!("[{}] {}", llm.info().name, retask::engine::simd_report());
+    }
     let prompt = if args.raw {
         Prompt::Raw(args.prompt.clone())
     } else {
@@ -83,6 +86,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     })?;
     writeln!(out)?;
     let s = &generation.stats;
+    if request.options.json_schema.is_some() && s.stop_reason != retask::engine::StopReason::ConstraintComplete {
+        anyhow::bail!(
+            "the JSON document is incomplete: generation stopped ({:?}) after {} tokens; raise --max-tokens",
+            s.stop_reason,
+            s.generated_tokens
+        );
+    }
     eprintln!(
         "[{}] prompt: {} tokens ({} reused) at {:.1} tok/s | decode: {} tokens at {:.1} tok/s | stop: {:?}",
         llm.info().name,
