@@ -106,6 +106,14 @@ def write_fixture(args) -> int:
     from sentence_transformers import SentenceTransformer
 
     model = SentenceTransformer(args.model_dir, device="cpu")
+    # Without modules.json (the store installs only the files it needs) sentence-transformers
+    # builds a default pipeline and ignores sentence_bert_config.json; apply it as the full
+    # hub repository would.
+    import os
+    sbert_config = os.path.join(args.model_dir, "sentence_bert_config.json")
+    if os.path.exists(sbert_config):
+        with open(sbert_config) as f:
+            model.max_seq_length = json.load(f)["max_seq_length"]
     vectors = model.encode(
         SENTENCES, batch_size=16, convert_to_numpy=True, normalize_embeddings=True
     ).astype(np.float32)
@@ -141,6 +149,14 @@ def bench(args) -> int:
     with open(args.sentences, encoding="utf-8") as lines:
         sentences = [line.rstrip("\n") for line in lines if line.strip()]
     model = SentenceTransformer(args.model_dir, device="cpu")
+    # Without modules.json (the store installs only the files it needs) sentence-transformers
+    # builds a default pipeline and ignores sentence_bert_config.json; apply it as the full
+    # hub repository would.
+    import os
+    sbert_config = os.path.join(args.model_dir, "sentence_bert_config.json")
+    if os.path.exists(sbert_config):
+        with open(sbert_config) as f:
+            model.max_seq_length = json.load(f)["max_seq_length"]
     for threads in args.threads:
         torch.set_num_threads(threads)
         for batch in args.batch:
