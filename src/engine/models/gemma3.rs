@@ -4,8 +4,8 @@
 //! global with the long-context base. llama.cpp's converter already folds Gemma's `1 + w`
 //! norm scale into the stored weights, so the norms are plain RMS norms here.
 
-use super::load::{load_block, BaseHyper, BlockParts};
-use super::transformer::{Activation, Hyper, RmsNorm, Rope, RopeLayout, Transformer};
+use super::load::{assemble, load_block, BaseHyper, BlockParts};
+use super::transformer::{Activation, Rope, RopeLayout, Transformer};
 use crate::engine::error::Result;
 use crate::engine::gguf::GgufFile;
 use std::sync::Arc;
@@ -30,12 +30,6 @@ pub fn load(gguf: &mut GgufFile) -> Result<Transformer> {
             load_block(gguf, i, parts, base.rms_eps, rope, w)
         })
         .collect::<Result<Vec<_>>>()?;
-    let output_norm = RmsNorm::load(gguf, "output_norm.weight", base.rms_eps)?;
-    let hyper = Hyper {
-        attention_scale: 1.0 / (hd as f32).sqrt(),
-        embedding_scale: Some((base.info.hidden as f32).sqrt()),
-        info: base.info,
-        activation: Activation::GeluTanh,
-    };
-    Transformer::new(gguf, hyper, layers, output_norm)
+    let scale = Some((base.info.hidden as f32).sqrt());
+    assemble(gguf, base, layers, Activation::GeluTanh, scale)
 }

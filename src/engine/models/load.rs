@@ -1,7 +1,9 @@
 //! Reading the hyper-parameters and block weights that the architectures share, under their
 //! GGUF names (`<arch>.block_count`, `blk.N.attn_q.weight`, ...).
 
-use super::transformer::{GateUpProjection, Layer, Linear, QkvProjection, Rope, RmsNorm};
+use super::transformer::{
+    Activation, GateUpProjection, Hyper, Layer, Linear, QkvProjection, RmsNorm, Rope, Transformer,
+};
 use super::ModelInfo;
 use crate::engine::error::Result;
 use crate::engine::gguf::GgufFile;
@@ -119,4 +121,23 @@ pub fn load_block(
         sliding_window,
         rope,
     })
+}
+
+/// What every architecture ends with: the final norm, the embedding and output head, and the
+/// hyper-parameters (attention scaled by 1/sqrt(head_dim)).
+pub fn assemble(
+    gguf: &mut GgufFile,
+    base: BaseHyper,
+    layers: Vec<Layer>,
+    activation: Activation,
+    embedding_scale: Option<f32>,
+) -> Result<Transformer> {
+    let output_norm = RmsNorm::load(gguf, "output_norm.weight", base.rms_eps)?;
+    let hyper = Hyper {
+        attention_scale: 1.0 / (base.info.head_dim as f32).sqrt(),
+        info: base.info,
+        activation,
+        embedding_scale,
+    };
+    Transformer::new(gguf, hyper, layers, output_norm)
 }

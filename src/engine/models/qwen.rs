@@ -1,8 +1,8 @@
 //! Qwen 2 (biases on Q/K/V) and Qwen 3 (per-head Q/K RMS norms, no biases): otherwise the
 //! Llama block with NeoX RoPE.
 
-use super::load::{load_block, BaseHyper, BlockParts};
-use super::transformer::{Activation, Hyper, RmsNorm, Rope, RopeLayout, Transformer};
+use super::load::{assemble, load_block, BaseHyper, BlockParts};
+use super::transformer::{Activation, Rope, RopeLayout, Transformer};
 use crate::engine::error::Result;
 use crate::engine::gguf::GgufFile;
 use std::sync::Arc;
@@ -21,12 +21,5 @@ fn load(gguf: &mut GgufFile, arch: &str, parts: BlockParts) -> Result<Transforme
     let layers = (0..base.info.layers)
         .map(|i| load_block(gguf, i, parts, base.rms_eps, rope.clone(), None))
         .collect::<Result<Vec<_>>>()?;
-    let output_norm = RmsNorm::load(gguf, "output_norm.weight", base.rms_eps)?;
-    let hyper = Hyper {
-        attention_scale: 1.0 / (base.info.head_dim as f32).sqrt(),
-        info: base.info,
-        activation: Activation::Silu,
-        embedding_scale: None,
-    };
-    Transformer::new(gguf, hyper, layers, output_norm)
+    assemble(gguf, base, layers, Activation::Silu, None)
 }
