@@ -275,7 +275,7 @@ impl Llm {
 
     /// Takes the cache sharing the longest prefix with `tokens` (leaving at least one token to
     /// run, since the last prompt position's logits are needed), or a new one.
-    fn checkout_cache(&mut self, tokens: &[u32]) -> Result<(KvCache, usize)> {
+    fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
         let best = self
             .prefixes
             .iter()
@@ -284,15 +284,11 @@ impl Llm {
             .max_by_key(|&(_, n)| n);
         match best {
             Some((i, n)) if n > 0 => {
-                let mut cache = if self.prefixes.len() > 0 {
-                    self.prefixes.swap_remove(i).cache
-                } else {
-                    unreachable!()
-                };
+                let mut cache = self.prefixes.swap_remove(i).cache;
                 cache.truncate(n);
-                Ok((cache, n))
+                (cache, n)
             }
-            _ => Ok((self.model.new_cache(), 0)),
+            _ => (self.model.new_cache(), 0),
         }
     }
 
@@ -342,7 +338,7 @@ impl Llm {
                     context_length: ctx,
                 });
             }
-            let (cache, reused) = self.checkout_cache(&tokens)?;
+            let (cache, reused) = self.checkout_cache(&tokens);
             let constraint = match &request.options.json_schema {
                 Some(schema) => Some(super::json::compile_json_schema(schema, &self.tokenizer, &self.stop_tokens, vocab)?),
                 None => None,

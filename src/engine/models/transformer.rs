@@ -152,11 +152,13 @@ impl Linear {
                 let (m, k) = x.dims2()?;
                 let x = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
                 let mut out = vec![0f32; m * w.rows()];
-                ACTIVATIONS.with(|a| {
-                    let mut a = a.borrow_mut();
-                    a.quantize(&x, m, k);
-                    w.matmul(&a, &mut out);
-                });
+                // Taken out of the slot, not borrowed across the product: while this thread
+                // waits inside the parallel product it may run a task of another forward pass
+                // (work stealing), which then finds an empty buffer instead of a held borrow.
+                let mut a = ACTIVATIONS.with(|slot| std::mem::take(&mut *slot.borrow_mut()));
+                a.quantize(&x, m, k);
+                w.matmul(&a, &mut out);
+                ACTIVATIONS.with(|slot| *slot.borrow_mut() = a);
                 Tensor::from_vec(out, (m, w.rows()), &Device::Cpu)?
             }
         };
