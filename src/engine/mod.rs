@@ -36,6 +36,12 @@ pub use sampler::SamplingOptions;
 pub fn configure_threads(threads: usize) {
     let threads = threads.max(1);
     std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
+    // candle's K-quant kernels run on their own barrier pool, whose idle workers spin for a
+    // while before sleeping; our block kernels run on rayon's pool, so that spinning steals
+    // the cores rayon's workers need (Gemma 3 decode at 2 threads: 53 -> 65 tok/s without it).
+    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+        std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "0");
+    }
     // A second call (e.g. from tests) finds the pool already built; that is fine.
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
