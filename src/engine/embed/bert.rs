@@ -124,6 +124,13 @@ struct Norm {
     eps: f32,
 }
 
+impl Norm {
+    /// Layer-normalises every row of `states` in place.
+    fn apply(&self, states: &mut [f32], threads: ops::Threads) {
+        ops::layer_norm(states, &self.gamma, &self.beta, self.eps, threads);
+    }
+}
+
 /// A linear layer `y = x · weight + bias`, with `weight` stored `in × out`.
 struct Linear {
     weight: Matrix,
@@ -275,26 +282,14 @@ impl BertModel {
             // `states`, so the bias joins it there and the product adds on top.
             ops::add_to_rows(&mut states, &layer.attention_out.bias);
             ops::matmul_add(&mut states, &context, &layer.attention_out.weight, threads);
-            ops::layer_norm(
-                &mut states,
-                &layer.attention_norm.gamma,
-                &layer.attention_norm.beta,
-                layer.attention_norm.eps,
-                threads,
-            );
+            layer.attention_norm.apply(&mut states, threads);
 
             ops::fill_rows(&mut ffn, &layer.ffn_up.bias);
             ops::matmul_add(&mut ffn, &states, &layer.ffn_up.weight, threads);
             ops::activate(&mut ffn, self.activation, threads);
             ops::add_to_rows(&mut states, &layer.ffn_down.bias);
             ops::matmul_add(&mut states, &ffn, &layer.ffn_down.weight, threads);
-            ops::layer_norm(
-                &mut states,
-                &layer.ffn_norm.gamma,
-                &layer.ffn_norm.beta,
-                layer.ffn_norm.eps,
-                threads,
-            );
+            layer.ffn_norm.apply(&mut states, threads);
         }
         states
     }
@@ -319,13 +314,7 @@ impl BertModel {
                 }
             }
         }
-        ops::layer_norm(
-            states,
-            &table.norm.gamma,
-            &table.norm.beta,
-            table.norm.eps,
-            threads,
-        );
+        table.norm.apply(states, threads);
     }
 }
 
