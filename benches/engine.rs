@@ -22,10 +22,18 @@ fn time_us(reps: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn kernels() {
-    println!("\n## Block kernels vs candle QMatMul ({} threads), 1536 x 576 weights", rayon::current_num_threads());
-    println!("{:<6} {:>4} {:>12} {:>12} {:>8}", "format", "m", "ours µs", "candle µs", "speedup");
+    println!(
+        "\n## Block kernels vs candle QMatMul ({} threads), 1536 x 576 weights",
+        rayon::current_num_threads()
+    );
+    println!(
+        "{:<6} {:>4} {:>12} {:>12} {:>8}",
+        "format", "m", "ours µs", "candle µs", "speedup"
+    );
     let (n, k) = (1536, 576);
-    let w: Vec<f32> = (0..n * k).map(|i| ((i * 7919 % 2003) as f32 / 1001.0) - 1.0).collect();
+    let w: Vec<f32> = (0..n * k)
+        .map(|i| ((i * 7919 % 2003) as f32 / 1001.0) - 1.0)
+        .collect();
     let wt = Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap();
     for (dtype, format) in [
         (GgmlDType::Q4_0, BlockFormat::Q4_0),
@@ -37,7 +45,9 @@ fn kernels() {
         let ours = BlockMatrix::new(format, n, k, q.data().unwrap().into_owned()).unwrap();
         let theirs = QMatMul::from_qtensor(q).unwrap();
         for m in [1usize, 64] {
-            let x: Vec<f32> = (0..m * k).map(|i| ((i * 31 % 97) as f32 / 48.0) - 1.0).collect();
+            let x: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 31 % 97) as f32 / 48.0) - 1.0)
+                .collect();
             let xt = Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap();
             let reps = if m == 1 { 400 } else { 20 };
             let mut xq = QuantizedRows::default();
@@ -49,7 +59,14 @@ fn kernels() {
             let t_candle = time_us(reps, || {
                 let _ = theirs.forward(&xt).unwrap();
             });
-            println!("{:<6} {:>4} {:>12.1} {:>12.1} {:>7.2}x", format!("{format:?}"), m, t_ours, t_candle, t_candle / t_ours);
+            println!(
+                "{:<6} {:>4} {:>12.1} {:>12.1} {:>7.2}x",
+                format!("{format:?}"),
+                m,
+                t_ours,
+                t_candle,
+                t_candle / t_ours
+            );
         }
     }
 }
@@ -57,11 +74,20 @@ fn kernels() {
 fn sampler() {
     println!("\n## Sampler (µs per token)");
     for vocab in [49_152usize, 262_144] {
-        let logits: Vec<f32> = (0..vocab).map(|i| ((i * 7919 % 10007) as f32) / 1000.0).collect();
+        let logits: Vec<f32> = (0..vocab)
+            .map(|i| ((i * 7919 % 10007) as f32) / 1000.0)
+            .collect();
         for (name, options) in [
             ("greedy", SamplingOptions::greedy()),
             ("top-k 40 + top-p 0.95", SamplingOptions::default()),
-            ("top-p 0.9 only", SamplingOptions { top_k: 0, top_p: 0.9, ..SamplingOptions::default() }),
+            (
+                "top-p 0.9 only",
+                SamplingOptions {
+                    top_k: 0,
+                    top_p: 0.9,
+                    ..SamplingOptions::default()
+                },
+            ),
         ] {
             let mut s = Sampler::new(options);
             let us = time_us(200, || {
@@ -75,7 +101,13 @@ fn sampler() {
 fn end_to_end() {
     println!("\n## End to end (retask bench: pp300 and tg128, 3 repetitions)");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_retask"))
-        .args(["bench", "--model", "smollm2-135m-instruct,gemma3-270m", "--threads", "1,2"])
+        .args([
+            "bench",
+            "--model",
+            "smollm2-135m-instruct,gemma3-270m",
+            "--threads",
+            "1,2",
+        ])
         .status()
         .expect("run retask bench");
     assert!(status.success(), "retask bench failed");
@@ -83,7 +115,10 @@ fn end_to_end() {
 
 fn main() {
     // `cargo bench` passes `--bench`; any other argument selects sections by name.
-    let wanted: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let wanted: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     let run = |name: &str| wanted.is_empty() || wanted.iter().any(|w| name.contains(w.as_str()));
     if run("kernels") {
         kernels();

@@ -10,6 +10,7 @@
 //! - [`index`]: vector stores over `usearch`: build, save/load, top-k. Also domain-free.
 //! - [`retrieval`]: the paper's goal-step and spatial databases (f_gs, f_s) over [`index`].
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
+//! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
 
@@ -18,3 +19,4 @@ pub mod engine;
 pub mod index;
 pub mod retrieval;
 pub mod store;
+pub mod transfer;

@@ -56,7 +56,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         json_schema: schema,
     };
     if args.child {
-        let threads = args.threads.first().copied().unwrap_or_else(default_threads);
+        let threads = args
+            .threads
+            .first()
+            .copied()
+            .unwrap_or_else(default_threads);
         let model = ModelArgs {
             model: args.model[0].clone(),
             home: args.home.clone(),
@@ -68,7 +72,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&result)?);
         return Ok(());
     }
-    let threads = if args.threads.is_empty() { vec![default_threads()] } else { args.threads.clone() };
+    let threads = if args.threads.is_empty() {
+        vec![default_threads()]
+    } else {
+        args.threads.clone()
+    };
     eprintln!("bench: {}", retask::engine::simd_report());
     let llama_bench = std::env::var_os("LLAMA_BENCH").map(PathBuf::from);
     let store = open_store(args.home.as_ref())?;
@@ -79,22 +87,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for &t in &threads {
             eprintln!("bench: {model} at {t} thread(s)...");
             let mut cmd = Command::new(&exe);
-            cmd.args(["bench", "--child", "--model", model, "--threads", &t.to_string()])
-                .args(["--prompt-tokens", &args.prompt_tokens.to_string()])
-                .args(["--gen-tokens", &args.gen_tokens.to_string()])
-                .args(["--repetitions", &args.repetitions.to_string()]);
+            cmd.args([
+                "bench",
+                "--child",
+                "--model",
+                model,
+                "--threads",
+                &t.to_string(),
+            ])
+            .args(["--prompt-tokens", &args.prompt_tokens.to_string()])
+            .args(["--gen-tokens", &args.gen_tokens.to_string()])
+            .args(["--repetitions", &args.repetitions.to_string()]);
             if let Some(p) = &args.json_schema {
                 cmd.arg("--json-schema").arg(p);
             }
             if let Some(h) = &args.home {
                 cmd.arg("--home").arg(h);
             }
-            let out = cmd.output().context("cannot run the benchmark child process")?;
+            let out = cmd
+                .output()
+                .context("cannot run the benchmark child process")?;
             if !out.status.success() {
-                bail!("benchmark of {model} at {t} threads failed:\n{}", String::from_utf8_lossy(&out.stderr));
+                bail!(
+                    "benchmark of {model} at {t} threads failed:\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
             }
             let result: BenchResult = serde_json::from_slice(
-                out.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]),
+                out.stdout
+                    .split(|&b| b == b'\n')
+                    .rfind(|l| !l.is_empty())
+                    .unwrap_or(&[]),
             )
             .context("cannot parse the benchmark child's output")?;
             let reference = match &llama_bench {
@@ -106,7 +129,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.json {
         for (r, reference) in &rows {
-            println!("{}", serde_json::to_string(&json_row(r, reference.as_ref()))?);
+            println!(
+                "{}",
+                serde_json::to_string(&json_row(r, reference.as_ref()))?
+            );
         }
     } else {
         print_table(&rows);
@@ -121,27 +147,54 @@ struct Reference {
     decode_tps: (f64, f64),
 }
 
-fn run_llama_bench(bin: &PathBuf, model: &std::path::Path, threads: usize, args: &Args) -> anyhow::Result<Reference> {
+fn run_llama_bench(
+    bin: &PathBuf,
+    model: &std::path::Path,
+    threads: usize,
+    args: &Args,
+) -> anyhow::Result<Reference> {
     eprintln!("bench: llama-bench at {threads} thread(s)...");
     let out = Command::new(bin)
         .arg("-m")
         .arg(model)
-        .args(["-t", &threads.to_string(), "-p", &args.prompt_tokens.to_string()])
-        .args(["-n", &args.gen_tokens.to_string(), "-r", &args.repetitions.to_string(), "-o", "json"])
+        .args([
+            "-t",
+            &threads.to_string(),
+            "-p",
+            &args.prompt_tokens.to_string(),
+        ])
+        .args([
+            "-n",
+            &args.gen_tokens.to_string(),
+            "-r",
+            &args.repetitions.to_string(),
+            "-o",
+            "json",
+        ])
         .output()
         .with_context(|| format!("cannot run LLAMA_BENCH={}", bin.display()))?;
     if !out.status.success() {
-        bail!("llama-bench failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "llama-bench failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
-    let rows: Vec<Value> = serde_json::from_slice(&out.stdout).context("cannot parse llama-bench's JSON")?;
+    let rows: Vec<Value> =
+        serde_json::from_slice(&out.stdout).context("cannot parse llama-bench's JSON")?;
     let pick = |prompt: bool| -> anyhow::Result<(f64, f64)> {
         let row = rows
             .iter()
             .find(|r| (r["n_prompt"].as_u64().unwrap_or(0) > 0) == prompt)
             .context("llama-bench printed no such test")?;
-        Ok((row["avg_ts"].as_f64().unwrap_or(0.0), row["stddev_ts"].as_f64().unwrap_or(0.0)))
+        Ok((
+            row["avg_ts"].as_f64().unwrap_or(0.0),
+            row["stddev_ts"].as_f64().unwrap_or(0.0),
+        ))
     };
-    Ok(Reference { prompt_tps: pick(true)?, decode_tps: pick(false)? })
+    Ok(Reference {
+        prompt_tps: pick(true)?,
+        decode_tps: pick(false)?,
+    })
 }
 
 fn json_row(r: &BenchResult, reference: Option<&Reference>) -> Value {
@@ -170,18 +223,32 @@ fn json_row(r: &BenchResult, reference: Option<&Reference>) -> Value {
 fn print_table(rows: &[(BenchResult, Option<Reference>)]) {
     let with_ref = rows.iter().any(|(_, r)| r.is_some());
     let with_json = rows.iter().any(|(r, _)| r.constrained.is_some());
-    let mut header = format!("{:<28} {:>7} {:>18} {:>18}", "model", "threads", "pp tok/s", "tg tok/s");
+    let mut header = format!(
+        "{:<28} {:>7} {:>18} {:>18}",
+        "model", "threads", "pp tok/s", "tg tok/s"
+    );
     if with_ref {
-        header += &format!(" {:>18} {:>18} {:>7} {:>7}", "llama.cpp pp", "llama.cpp tg", "pp x", "tg x");
+        header += &format!(
+            " {:>18} {:>18} {:>7} {:>7}",
+            "llama.cpp pp", "llama.cpp tg", "pp x", "tg x"
+        );
     }
     if with_json {
-        header += &format!(" {:>12} {:>12} {:>9} {:>9} {:>9}", "chat tg", "json tg", "mask µs", "p99 µs", "overhead");
+        header += &format!(
+            " {:>12} {:>12} {:>9} {:>9} {:>9}",
+            "chat tg", "json tg", "mask µs", "p99 µs", "overhead"
+        );
     }
     println!("{header}");
     for (r, reference) in rows {
         let mut line = format!(
             "{:<28} {:>7} {:>10.1} ± {:>5.1} {:>10.1} ± {:>5.1}",
-            r.model, r.threads, r.prompt_tps.mean, r.prompt_tps.sd, r.decode_tps.mean, r.decode_tps.sd
+            r.model,
+            r.threads,
+            r.prompt_tps.mean,
+            r.prompt_tps.sd,
+            r.decode_tps.mean,
+            r.decode_tps.sd
         );
         if let Some(x) = reference {
             line += &format!(

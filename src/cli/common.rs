@@ -33,7 +33,9 @@ pub fn open_store(home: Option<&PathBuf>) -> anyhow::Result<Store> {
 }
 
 pub fn default_threads() -> usize {
-    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
 }
 
 /// Configures threads, resolves (pulling if needed) and loads the model.
@@ -42,7 +44,10 @@ pub fn load_llm(args: &ModelArgs) -> anyhow::Result<Llm> {
     let store = open_store(args.home.as_ref())?;
     let resolved = store.ensure(&args.model)?;
     if resolved.kind != ModelKind::Llm {
-        anyhow::bail!("`{}` is an embedding model, not a language model", args.model);
+        anyhow::bail!(
+            "`{}` is an embedding model, not a language model",
+            args.model
+        );
     }
     let options = LoadOptions {
         tokenizer_json: args.tokenizer.clone(),

@@ -86,7 +86,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     })?;
     writeln!(out)?;
     let s = &generation.stats;
-    if request.options.json_schema.is_some() && s.stop_reason != retask::engine::StopReason::ConstraintComplete {
+    if request.options.json_schema.is_some()
+        && s.stop_reason != retask::engine::StopReason::ConstraintComplete
+    {
         anyhow::bail!(
             "the JSON document is incomplete: generation stopped ({:?}) after {} tokens; raise --max-tokens",
             s.stop_reason,
@@ -109,13 +111,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn read_schema(path: &PathBuf) -> anyhow::Result<serde_json::Value> {
     let text = if path.as_os_str() == "-" {
         let mut s = String::new();
-        std::io::stdin().read_to_string(&mut s).context("cannot read the schema from stdin")?;
+        std::io::stdin()
+            .read_to_string(&mut s)
+            .context("cannot read the schema from stdin")?;
         s
     } else {
         std::fs::read_to_string(path)
             .with_context(|| format!("cannot read the schema file {}", path.display()))?
     };
     serde_json::from_str(&text).with_context(|| {
-        format!("{} is not valid JSON (a JSON Schema document is expected)", path.display())
+        format!(
+            "{} is not valid JSON (a JSON Schema document is expected)",
+            path.display()
+        )
     })
 }

@@ -46,7 +46,10 @@ impl MeanSd {
         } else {
             0.0
         };
-        MeanSd { mean, sd: var.sqrt() }
+        MeanSd {
+            mean,
+            sd: var.sqrt(),
+        }
     }
 }
 
@@ -199,6 +202,10 @@ fn constrained_figures(
         mask_us_mean: MeanSd::of(&mask_us).mean,
         mask_us_p99: p99,
         tokens_per_run: tokens as f64 / config.repetitions.max(1) as f64,
-        constraint_share: if decode_secs > 0.0 { constraint_secs / decode_secs } else { 0.0 },
+        constraint_share: if decode_secs > 0.0 {
+            constraint_secs / decode_secs
+        } else {
+            0.0
+        },
     })
 }

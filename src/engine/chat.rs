@@ -55,7 +55,8 @@ const GEMMA_TEMPLATE: &str = "{{ bos_token }}\
 {% if loop.first %}{{ sys }}{% endif %}{{ m.content | trim }}<end_of_turn>\n{% endfor %}\
 {% if add_generation_prompt %}<start_of_turn>model\n{% endif %}";
 
-const CHATML_TEMPLATE: &str = "{% for m in messages %}<|im_start|>{{ m.role }}\n{{ m.content }}<|im_end|>\n\
+const CHATML_TEMPLATE: &str =
+    "{% for m in messages %}<|im_start|>{{ m.role }}\n{{ m.content }}<|im_end|>\n\
 {% endfor %}{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}";
 
 /// Tokens that end an assistant turn in the templates we know, by family.
@@ -87,9 +88,12 @@ impl ChatTemplate {
         let mut env = Environment::new();
         minijinja_contrib::add_to_environment(&mut env);
         env.set_unknown_method_callback(minijinja_contrib::pycompat::unknown_method_callback);
-        env.add_function("raise_exception", |msg: String| -> std::result::Result<String, minijinja::Error> {
-            Err(minijinja::Error::new(ErrorKind::InvalidOperation, msg))
-        });
+        env.add_function(
+            "raise_exception",
+            |msg: String| -> std::result::Result<String, minijinja::Error> {
+                Err(minijinja::Error::new(ErrorKind::InvalidOperation, msg))
+            },
+        );
         env.add_template_owned("chat", source.clone())
             .map_err(|e| EngineError::ChatTemplate(format!("cannot compile: {e}")))?;
         Ok(ChatTemplate {
@@ -156,7 +160,10 @@ mod tests {
     fn chatml_builtin() {
         let t = ChatTemplate::new(None, "llama", "", "").unwrap();
         let text = t.render(&[Message::user("Hi")], true).unwrap();
-        assert_eq!(text, "<|im_start|>user\nHi<|im_end|>\n<|im_start|>assistant\n");
+        assert_eq!(
+            text,
+            "<|im_start|>user\nHi<|im_end|>\n<|im_start|>assistant\n"
+        );
     }
 
     #[test]

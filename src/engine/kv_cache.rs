@@ -83,7 +83,11 @@ impl KvCache {
             .map(|l| {
                 let take = |t: &Tensor| -> candle_core::Result<Tensor> {
                     let cap = self.len.max(1).min(t.dim(1)?);
-                    let out = Tensor::zeros((self.kv_heads, cap, self.head_dim), DType::F32, &Device::Cpu)?;
+                    let out = Tensor::zeros(
+                        (self.kv_heads, cap, self.head_dim),
+                        DType::F32,
+                        &Device::Cpu,
+                    )?;
                     if self.len > 0 {
                         out.slice_set(&t.narrow(1, 0, self.len)?.contiguous()?, 1, 0)?;
                     }
@@ -112,10 +116,17 @@ impl KvCache {
         if needed <= self.capacity {
             return Ok(());
         }
-        let new_cap = needed.max(self.capacity * 2).max(256).min(self.max_len.max(needed));
+        let new_cap = needed
+            .max(self.capacity * 2)
+            .max(256)
+            .min(self.max_len.max(needed));
         for layer in &mut self.layers {
             for t in [&mut layer.k, &mut layer.v] {
-                let grown = Tensor::zeros((self.kv_heads, new_cap, self.head_dim), DType::F32, &Device::Cpu)?;
+                let grown = Tensor::zeros(
+                    (self.kv_heads, new_cap, self.head_dim),
+                    DType::F32,
+                    &Device::Cpu,
+                )?;
                 if self.len > 0 {
                     grown.slice_set(&t.narrow(1, 0, self.len)?.contiguous()?, 1, 0)?;
                 }

@@ -109,7 +109,11 @@ impl GenerationStats {
     /// Prompt tokens processed per second (reused tokens excluded).
     pub fn prompt_tps(&self) -> f64 {
         let n = (self.prompt_tokens - self.reused_prompt_tokens) as f64;
-        if self.prompt_seconds > 0.0 { n / self.prompt_seconds } else { 0.0 }
+        if self.prompt_seconds > 0.0 {
+            n / self.prompt_seconds
+        } else {
+            0.0
+        }
     }
 
     pub fn decode_tps(&self) -> f64 {
@@ -340,7 +344,12 @@ impl Llm {
             }
             let (cache, reused) = self.checkout_cache(&tokens);
             let constraint = match &request.options.json_schema {
-                Some(schema) => Some(super::json::compile_json_schema(schema, &self.tokenizer, &self.stop_tokens, vocab)?),
+                Some(schema) => Some(super::json::compile_json_schema(
+                    schema,
+                    &self.tokenizer,
+                    &self.stop_tokens,
+                    vocab,
+                )?),
                 None => None,
             };
             seqs.push(Sequence {
@@ -368,7 +377,9 @@ impl Llm {
         let mut allowed = vec![false; vocab];
         let mut first_step = true;
         loop {
-            let live: Vec<usize> = (0..seqs.len()).filter(|&i| seqs[i].stop.is_none()).collect();
+            let live: Vec<usize> = (0..seqs.len())
+                .filter(|&i| seqs[i].stop.is_none())
+                .collect();
             if live.is_empty() {
                 break;
             }
@@ -555,7 +566,10 @@ impl Sequence<'_> {
             if !c.is_finished() {
                 let started = Instant::now();
                 let forced = c.forced_tokens();
-                let room = self.options.max_tokens.saturating_sub(self.generated.len() + 1);
+                let room = self
+                    .options
+                    .max_tokens
+                    .saturating_sub(self.generated.len() + 1);
                 for &f in forced.iter().take(room) {
                     c.commit(f)?;
                     self.sampler.skip_draw();

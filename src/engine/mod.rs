@@ -57,13 +57,20 @@ pub fn simd_report() -> String {
         ("f16c", cfg!(target_feature = "f16c")),
         ("avx512f", cfg!(target_feature = "avx512f")),
     ];
-    let compiled: Vec<&str> = compiled.iter().filter(|(_, on)| *on).map(|(n, _)| *n).collect();
+    let compiled: Vec<&str> = compiled
+        .iter()
+        .filter(|(_, on)| *on)
+        .map(|(n, _)| *n)
+        .collect();
     #[cfg(target_arch = "x86_64")]
     let cpu: Vec<&str> = [
         ("avx2", std::arch::is_x86_feature_detected!("avx2")),
         ("fma", std::arch::is_x86_feature_detected!("fma")),
         ("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
-        ("avx512vnni", std::arch::is_x86_feature_detected!("avx512vnni")),
+        (
+            "avx512vnni",
+            std::arch::is_x86_feature_detected!("avx512vnni"),
+        ),
     ]
     .iter()
     .filter(|(_, on)| *on)
@@ -73,7 +80,11 @@ pub fn simd_report() -> String {
     let cpu: Vec<&str> = Vec::new();
     format!(
         "compiled for: {}; cpu has: {}",
-        if compiled.is_empty() { "no SIMD extensions".to_string() } else { compiled.join(" ") },
+        if compiled.is_empty() {
+            "no SIMD extensions".to_string()
+        } else {
+            compiled.join(" ")
+        },
         cpu.join(" ")
     )
 }

@@ -51,7 +51,10 @@ impl SamplingOptions {
 
     pub fn validate(&self) -> Result<(), String> {
         if !(self.temperature >= 0.0 && self.temperature.is_finite()) {
-            return Err(format!("temperature must be >= 0, got {}", self.temperature));
+            return Err(format!(
+                "temperature must be >= 0, got {}",
+                self.temperature
+            ));
         }
         if !(self.top_p > 0.0 && self.top_p <= 1.0) {
             return Err(format!("top_p must be in (0, 1], got {}", self.top_p));
@@ -99,7 +102,11 @@ impl Sampler {
         seen.dedup();
         for t in seen {
             if let Some(l) = logits.get_mut(t as usize) {
-                *l = if *l >= 0.0 { *l / penalty } else { *l * penalty };
+                *l = if *l >= 0.0 {
+                    *l / penalty
+                } else {
+                    *l * penalty
+                };
             }
         }
     }
@@ -118,13 +125,22 @@ impl Sampler {
         let top_p = self.options.top_p;
         // Candidate set: the k best, or (top-p only) a set grown until it holds top_p mass of
         // the whole distribution (its normaliser computed once).
-        let mut width = if k < vocab { k } else if top_p < 1.0 { 256.min(vocab) } else { vocab };
+        let mut width = if k < vocab {
+            k
+        } else if top_p < 1.0 {
+            256.min(vocab)
+        } else {
+            vocab
+        };
         let max = logits.iter().fold(f32::NEG_INFINITY, |m, &l| m.max(l));
         if max == f32::NEG_INFINITY {
             return argmax(logits);
         }
         let z_all: f64 = if k == vocab && top_p < 1.0 {
-            logits.iter().map(|&l| (((l - max) * inv_t) as f64).exp()).sum()
+            logits
+                .iter()
+                .map(|&l| (((l - max) * inv_t) as f64).exp())
+                .sum()
         } else {
             0.0
         };
@@ -215,14 +231,19 @@ mod tests {
     use super::*;
 
     fn logits() -> Vec<f32> {
-        (0..1000).map(|i| ((i * 7919) % 1000) as f32 / 100.0).collect()
+        (0..1000)
+            .map(|i| ((i * 7919) % 1000) as f32 / 100.0)
+            .collect()
     }
 
     #[test]
     fn greedy_is_argmax() {
         let mut s = Sampler::new(SamplingOptions::greedy());
         let l = logits();
-        assert_eq!(s.sample(&l) as usize, l.iter().position(|&x| x == 9.99).unwrap());
+        assert_eq!(
+            s.sample(&l) as usize,
+            l.iter().position(|&x| x == 9.99).unwrap()
+        );
     }
 
     #[test]

@@ -187,7 +187,10 @@ impl Tokenizer {
 
     /// The bytes a token stands for; a special token's bytes are empty (see [`Self::piece`]).
     pub fn token_bytes(&self, id: u32) -> &[u8] {
-        self.bytes.get(id as usize).map(|b| b.as_slice()).unwrap_or(&[])
+        self.bytes
+            .get(id as usize)
+            .map(|b| b.as_slice())
+            .unwrap_or(&[])
     }
 
     /// The bytes to show for a token: its text for special tokens, its bytes otherwise.
@@ -288,7 +291,11 @@ fn byte_level_bpe(
             false,
         )
         .map_err(|e| EngineError::Tokenizer(format!("bad pre-tokenizer regex: {e}")))?;
-        Ok(PreSequence::new(vec![split.into(), ByteLevel::new(false, false, false).into()]).into())
+        Ok(PreSequence::new(vec![
+            split.into(),
+            ByteLevel::new(false, false, false).into(),
+        ])
+        .into())
     };
     let pre_tokenizer: PreTokenizerWrapper = match pre {
         "smollm" | "starcoder" | "refact" => PreSequence::new(vec![
@@ -369,8 +376,11 @@ fn sentencepiece_bpe(
     let replace = Replace::new(" ", "▁")
         .map_err(|e| EngineError::Tokenizer(format!("cannot build normalizer: {e}")))?;
     let normalizer: NormalizerWrapper = if add_space_prefix {
-        tokenizers::normalizers::Sequence::new(vec![Prepend::new("▁".into()).into(), replace.into()])
-            .into()
+        tokenizers::normalizers::Sequence::new(vec![
+            Prepend::new("▁".into()).into(),
+            replace.into(),
+        ])
+        .into()
     } else {
         replace.into()
     };

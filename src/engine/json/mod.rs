@@ -46,4 +46,3 @@ pub fn compile_json_schema(
     let factory = shared_factory(tokenizer, stop_tokens, vocab_size)?;
     Ok(Box::new(factory.compile(schema)?))
 }
-

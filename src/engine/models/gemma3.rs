@@ -16,17 +16,28 @@ const DEFAULT_SLIDING_WINDOW_PATTERN: usize = 6;
 pub fn load(gguf: &mut GgufFile) -> Result<Transformer> {
     let base = BaseHyper::read(gguf, "gemma3")?;
     let window = gguf.usize_or("gemma3.attention.sliding_window", 512)?;
-    let pattern = gguf.usize_or("gemma3.attention.sliding_window_pattern", DEFAULT_SLIDING_WINDOW_PATTERN)?;
+    let pattern = gguf.usize_or(
+        "gemma3.attention.sliding_window_pattern",
+        DEFAULT_SLIDING_WINDOW_PATTERN,
+    )?;
     let local_base = gguf.f32_or("gemma3.rope.local_freq_base", LOCAL_ROPE_BASE)?;
     let ctx = base.info.context_length;
     let hd = base.info.head_dim;
     let global_rope = Arc::new(Rope::new(hd, base.rope_base, ctx, RopeLayout::Halves)?);
     let local_rope = Arc::new(Rope::new(hd, local_base, ctx, RopeLayout::Halves)?);
-    let parts = BlockParts { qk_norm: true, sandwich_norms: true, ..BlockParts::default() };
+    let parts = BlockParts {
+        qk_norm: true,
+        sandwich_norms: true,
+        ..BlockParts::default()
+    };
     let layers = (0..base.info.layers)
         .map(|i| {
             let global = (i + 1) % pattern.max(1) == 0;
-            let (rope, w) = if global { (global_rope.clone(), None) } else { (local_rope.clone(), Some(window)) };
+            let (rope, w) = if global {
+                (global_rope.clone(), None)
+            } else {
+                (local_rope.clone(), Some(window))
+            };
             load_block(gguf, i, parts, base.rms_eps, rope, w)
         })
         .collect::<Result<Vec<_>>>()?;

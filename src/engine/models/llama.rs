@@ -10,9 +10,23 @@ use std::sync::Arc;
 pub fn load(gguf: &mut GgufFile, arch: &str) -> Result<Transformer> {
     let base = BaseHyper::read(gguf, arch)?;
     let head_dim = gguf.usize_or(&format!("{arch}.rope.dimension_count"), base.info.head_dim)?;
-    let rope = Arc::new(Rope::new(head_dim, base.rope_base, base.info.context_length, RopeLayout::Interleaved)?);
+    let rope = Arc::new(Rope::new(
+        head_dim,
+        base.rope_base,
+        base.info.context_length,
+        RopeLayout::Interleaved,
+    )?);
     let layers = (0..base.info.layers)
-        .map(|i| load_block(gguf, i, BlockParts::default(), base.rms_eps, rope.clone(), None))
+        .map(|i| {
+            load_block(
+                gguf,
+                i,
+                BlockParts::default(),
+                base.rms_eps,
+                rope.clone(),
+                None,
+            )
+        })
         .collect::<Result<Vec<_>>>()?;
     assemble(gguf, base, layers, Activation::Silu, None)
 }

@@ -92,7 +92,8 @@ pub fn load_block(
             v: linear(gguf, "attn_v")?,
         }
     };
-    let norm = |g: &mut GgufFile, name: &str| RmsNorm::load(g, &format!("{p}.{name}.weight"), rms_eps);
+    let norm =
+        |g: &mut GgufFile, name: &str| RmsNorm::load(g, &format!("{p}.{name}.weight"), rms_eps);
     let gate_up = if parts.fused_gate_up {
         GateUpProjection::Fused(Linear::load(gguf, &format!("{p}.ffn_up"))?)
     } else {
@@ -104,8 +105,14 @@ pub fn load_block(
     Ok(Layer {
         attn_norm: norm(gguf, "attn_norm")?,
         qkv,
-        q_norm: parts.qk_norm.then(|| norm(gguf, "attn_q_norm")).transpose()?,
-        k_norm: parts.qk_norm.then(|| norm(gguf, "attn_k_norm")).transpose()?,
+        q_norm: parts
+            .qk_norm
+            .then(|| norm(gguf, "attn_q_norm"))
+            .transpose()?,
+        k_norm: parts
+            .qk_norm
+            .then(|| norm(gguf, "attn_k_norm"))
+            .transpose()?,
         attn_output: Linear::load(gguf, &format!("{p}.attn_output"))?,
         post_attn_norm: parts
             .sandwich_norms

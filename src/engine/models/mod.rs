@@ -8,8 +8,8 @@
 //! any number of sequences and prefixes can be reused.
 
 mod gemma3;
-mod load;
 mod llama;
+mod load;
 mod phi3;
 mod qwen;
 pub mod transformer;
@@ -20,7 +20,8 @@ use super::kv_cache::KvCache;
 use candle_core::Tensor;
 
 /// Architectures (`general.architecture`) this engine can run.
-pub const SUPPORTED_ARCHITECTURES: &[&str] = &["llama", "mistral", "qwen2", "qwen3", "gemma3", "phi3"];
+pub const SUPPORTED_ARCHITECTURES: &[&str] =
+    &["llama", "mistral", "qwen2", "qwen3", "gemma3", "phi3"];
 
 /// What callers need to know about a loaded model.
 #[derive(Debug, Clone)]

@@ -21,11 +21,23 @@ pub fn load(gguf: &mut GgufFile) -> Result<Transformer> {
         return Err(EngineError::Metadata {
             path: gguf.path().to_owned(),
             key: "phi3.rope.dimension_count".into(),
-            problem: format!("is {rot}; partial rotary embeddings (head dim {}) are not supported", base.info.head_dim),
+            problem: format!(
+                "is {rot}; partial rotary embeddings (head dim {}) are not supported",
+                base.info.head_dim
+            ),
         });
     }
-    let rope = Arc::new(Rope::new(rot, base.rope_base, base.info.context_length, RopeLayout::Halves)?);
-    let parts = BlockParts { fused_qkv: true, fused_gate_up: true, ..BlockParts::default() };
+    let rope = Arc::new(Rope::new(
+        rot,
+        base.rope_base,
+        base.info.context_length,
+        RopeLayout::Halves,
+    )?);
+    let parts = BlockParts {
+        fused_qkv: true,
+        fused_gate_up: true,
+        ..BlockParts::default()
+    };
     let layers = (0..base.info.layers)
         .map(|i| load_block(gguf, i, parts, base.rms_eps, rope.clone(), None))
         .collect::<Result<Vec<_>>>()?;

@@ -8,16 +8,35 @@ use crate::engine::gguf::GgufFile;
 use std::sync::Arc;
 
 pub fn load_qwen2(gguf: &mut GgufFile) -> Result<Transformer> {
-    load(gguf, "qwen2", BlockParts { qkv_bias: true, ..BlockParts::default() })
+    load(
+        gguf,
+        "qwen2",
+        BlockParts {
+            qkv_bias: true,
+            ..BlockParts::default()
+        },
+    )
 }
 
 pub fn load_qwen3(gguf: &mut GgufFile) -> Result<Transformer> {
-    load(gguf, "qwen3", BlockParts { qk_norm: true, ..BlockParts::default() })
+    load(
+        gguf,
+        "qwen3",
+        BlockParts {
+            qk_norm: true,
+            ..BlockParts::default()
+        },
+    )
 }
 
 fn load(gguf: &mut GgufFile, arch: &str, parts: BlockParts) -> Result<Transformer> {
     let base = BaseHyper::read(gguf, arch)?;
-    let rope = Arc::new(Rope::new(base.info.head_dim, base.rope_base, base.info.context_length, RopeLayout::Halves)?);
+    let rope = Arc::new(Rope::new(
+        base.info.head_dim,
+        base.rope_base,
+        base.info.context_length,
+        RopeLayout::Halves,
+    )?);
     let layers = (0..base.info.layers)
         .map(|i| load_block(gguf, i, parts, base.rms_eps, rope.clone(), None))
         .collect::<Result<Vec<_>>>()?;

@@ -45,7 +45,12 @@ pub struct Rope {
 }
 
 impl Rope {
-    pub fn new(head_dim: usize, base: f32, max_positions: usize, layout: RopeLayout) -> Result<Rope> {
+    pub fn new(
+        head_dim: usize,
+        base: f32,
+        max_positions: usize,
+        layout: RopeLayout,
+    ) -> Result<Rope> {
         let inv_freq: Vec<f32> = (0..head_dim)
             .step_by(2)
             .map(|i| 1.0 / base.powf(i as f32 / head_dim as f32))
@@ -90,7 +95,11 @@ impl RmsNorm {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(candle_nn::ops::rms_norm(&x.contiguous()?, &self.weight, self.eps)?)
+        Ok(candle_nn::ops::rms_norm(
+            &x.contiguous()?,
+            &self.weight,
+            self.eps,
+        )?)
     }
 }
 
@@ -121,14 +130,20 @@ impl Linear {
 
     pub fn load_with_bias(gguf: &mut GgufFile, name: &str) -> Result<Linear> {
         let weight = gguf.tensor(&format!("{name}.weight"))?;
-        let bias = gguf.tensor(&format!("{name}.bias"))?.dequantize(&Device::Cpu)?;
+        let bias = gguf
+            .tensor(&format!("{name}.bias"))?
+            .dequantize(&Device::Cpu)?;
         Self::from_qtensor(weight, Some(bias), gguf.kernels())
     }
 
     pub fn from_qtensor(weight: QTensor, bias: Option<Tensor>, kernels: Kernels) -> Result<Linear> {
         let dims = weight.shape().dims().to_vec();
         let out_features = dims[0];
-        let blocks = match (kernels, BlockFormat::from_ggml(weight.dtype()), dims.as_slice()) {
+        let blocks = match (
+            kernels,
+            BlockFormat::from_ggml(weight.dtype()),
+            dims.as_slice(),
+        ) {
             (Kernels::Native, Some(format), &[rows, cols]) => {
                 BlockMatrix::new(format, rows, cols, weight.data()?.into_owned())
             }
@@ -321,7 +336,10 @@ impl Transformer {
             GateUpProjection::Fused(w) => {
                 let y = w.forward(x)?;
                 let half = y.dim(D::Minus1)? / 2;
-                (y.narrow(D::Minus1, 0, half)?, y.narrow(D::Minus1, half, half)?)
+                (
+                    y.narrow(D::Minus1, 0, half)?,
+                    y.narrow(D::Minus1, half, half)?,
+                )
             }
         };
         let gate = match self.hyper.activation {
@@ -366,7 +384,9 @@ impl CausalLm for Transformer {
         let mut ids = Vec::new();
         for seq in batch.iter_mut() {
             if seq.tokens.is_empty() {
-                return Err(EngineError::Options("a sequence in the batch has no new tokens".into()));
+                return Err(EngineError::Options(
+                    "a sequence in the batch has no new tokens".into(),
+                ));
             }
             let needed = seq.cache.len() + seq.tokens.len();
             if needed > info.context_length {
@@ -394,7 +414,9 @@ impl CausalLm for Transformer {
         for (layer_idx, layer) in self.layers.iter().enumerate() {
             let h = layer.attn_norm.forward(&x)?;
             let (q, k, v) = match &layer.qkv {
-                QkvProjection::Split { q, k, v } => (q.forward(&h)?, k.forward(&h)?, v.forward(&h)?),
+                QkvProjection::Split { q, k, v } => {
+                    (q.forward(&h)?, k.forward(&h)?, v.forward(&h)?)
+                }
                 QkvProjection::Fused(w) => {
                     let y = w.forward(&h)?;
                     (
@@ -409,7 +431,14 @@ impl CausalLm for Transformer {
             for seq in batch.iter_mut() {
                 let n = seq.tokens.len();
                 let rows = |t: &Tensor| t.narrow(0, row, n);
-                outputs.push(self.attention(layer_idx, layer, &rows(&q)?, &rows(&k)?, &rows(&v)?, seq.cache)?);
+                outputs.push(self.attention(
+                    layer_idx,
+                    layer,
+                    &rows(&q)?,
+                    &rows(&k)?,
+                    &rows(&v)?,
+                    seq.cache,
+                )?);
                 row += n;
             }
             let attn = if outputs.len() == 1 {

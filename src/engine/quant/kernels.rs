@@ -19,16 +19,29 @@ pub fn select(format: BlockFormat) -> RowDots {
     {
         static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         let avx2 = *AVX2.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
         });
         if avx2 {
             use avx2::{dot_rows, Q4_0, Q4_1, Q5_0, Q8_0};
             return match format {
                 // SAFETY (all four): only selected when the CPU has AVX2 and FMA.
-                BlockFormat::Q4_0 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q4_0, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q4_0, 4>(w, x, r) } },
-                BlockFormat::Q4_1 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q4_1, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q4_1, 4>(w, x, r) } },
-                BlockFormat::Q5_0 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q5_0, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q5_0, 4>(w, x, r) } },
-                BlockFormat::Q8_0 => RowDots { one: |w, x, r| unsafe { dot_rows::<Q8_0, 1>(w, x, r)[0] }, four: |w, x, r| unsafe { dot_rows::<Q8_0, 4>(w, x, r) } },
+                BlockFormat::Q4_0 => RowDots {
+                    one: |w, x, r| unsafe { dot_rows::<Q4_0, 1>(w, x, r)[0] },
+                    four: |w, x, r| unsafe { dot_rows::<Q4_0, 4>(w, x, r) },
+                },
+                BlockFormat::Q4_1 => RowDots {
+                    one: |w, x, r| unsafe { dot_rows::<Q4_1, 1>(w, x, r)[0] },
+                    four: |w, x, r| unsafe { dot_rows::<Q4_1, 4>(w, x, r) },
+                },
+                BlockFormat::Q5_0 => RowDots {
+                    one: |w, x, r| unsafe { dot_rows::<Q5_0, 1>(w, x, r)[0] },
+                    four: |w, x, r| unsafe { dot_rows::<Q5_0, 4>(w, x, r) },
+                },
+                BlockFormat::Q8_0 => RowDots {
+                    one: |w, x, r| unsafe { dot_rows::<Q8_0, 1>(w, x, r)[0] },
+                    four: |w, x, r| unsafe { dot_rows::<Q8_0, 4>(w, x, r) },
+                },
             };
         }
     }
@@ -60,12 +73,20 @@ pub fn scalar(format: BlockFormat, w: &[u8], x: &QuantizedRows, r: usize) -> f32
     for b in 0..nb {
         let blk = &w[b * bb..(b + 1) * bb];
         let q = &x.values[(r * nb + b) * BLOCK..(r * nb + b + 1) * BLOCK];
-        let (dx, sx, sq) = (x.scale[r * nb + b], x.scaled_sum[r * nb + b], x.sum[r * nb + b]);
+        let (dx, sx, sq) = (
+            x.scale[r * nb + b],
+            x.scaled_sum[r * nb + b],
+            x.sum[r * nb + b],
+        );
         let d = half_at(blk, 0);
         let unsigned_dot = |qs: &[u8], qh: u32| -> i32 {
             (0..BLOCK)
                 .map(|i| {
-                    let nib = if i < 16 { qs[i] & 0x0F } else { qs[i - 16] >> 4 };
+                    let nib = if i < 16 {
+                        qs[i] & 0x0F
+                    } else {
+                        qs[i - 16] >> 4
+                    };
                     let u = nib | ((((qh >> i) & 1) as u8) << 4);
                     u as i32 * q[i] as i32
                 })
@@ -73,13 +94,19 @@ pub fn scalar(format: BlockFormat, w: &[u8], x: &QuantizedRows, r: usize) -> f32
         };
         total += match format {
             BlockFormat::Q4_0 => d * dx * (unsigned_dot(&blk[2..18], 0) - 8 * sq) as f32,
-            BlockFormat::Q4_1 => d * dx * unsigned_dot(&blk[4..20], 0) as f32 + half_at(blk, 2) * sx,
+            BlockFormat::Q4_1 => {
+                d * dx * unsigned_dot(&blk[4..20], 0) as f32 + half_at(blk, 2) * sx
+            }
             BlockFormat::Q5_0 => {
                 let qh = u32::from_le_bytes([blk[2], blk[3], blk[4], blk[5]]);
                 d * dx * (unsigned_dot(&blk[6..22], qh) - 16 * sq) as f32
             }
             BlockFormat::Q8_0 => {
-                let s: i32 = blk[2..34].iter().zip(q).map(|(&w, &q)| (w as i8) as i32 * q as i32).sum();
+                let s: i32 = blk[2..34]
+                    .iter()
+                    .zip(q)
+                    .map(|(&w, &q)| (w as i8) as i32 * q as i32)
+                    .sum();
                 d * dx * s as f32
             }
         };
@@ -116,7 +143,10 @@ mod avx2 {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn nibbles(p: *const u8) -> __m256i {
         let qs = _mm_loadu_si128(p as *const __m128i);
-        _mm256_and_si256(_mm256_set_m128i(_mm_srli_epi16(qs, 4), qs), _mm256_set1_epi8(0x0F))
+        _mm256_and_si256(
+            _mm256_set_m128i(_mm_srli_epi16(qs, 4), qs),
+            _mm256_set1_epi8(0x0F),
+        )
     }
 
     /// 32 bits → 32 bytes, 0xFF where the bit is set (ggml's bytes_from_bits_32).
@@ -175,20 +205,32 @@ mod avx2 {
         unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset) {
             let qh = u32::from_le_bytes([*p.add(2), *p.add(3), *p.add(4), *p.add(5)]);
             let high = _mm256_and_si256(bits_to_bytes(qh), _mm256_set1_epi8(0x10));
-            (_mm256_or_si256(nibbles(p.add(6)), high), half(p), Offset::Centre(16))
+            (
+                _mm256_or_si256(nibbles(p.add(6)), high),
+                half(p),
+                Offset::Centre(16),
+            )
         }
     }
     impl Format for Q8_0 {
         const BYTES: usize = 34;
         #[inline(always)]
         unsafe fn expand(p: *const u8) -> (__m256i, f32, Offset) {
-            (_mm256_loadu_si256(p.add(2) as *const __m256i), half(p), Offset::Signed)
+            (
+                _mm256_loadu_si256(p.add(2) as *const __m256i),
+                half(p),
+                Offset::Signed,
+            )
         }
     }
 
     /// `Σ w·x` of weight row `w` with activation rows `r0..r0 + R`.
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn dot_rows<F: Format, const R: usize>(w: &[u8], x: &QuantizedRows, r0: usize) -> [f32; R] {
+    pub unsafe fn dot_rows<F: Format, const R: usize>(
+        w: &[u8],
+        x: &QuantizedRows,
+        r0: usize,
+    ) -> [f32; R] {
         let nb = x.blocks_per_row;
         debug_assert!(w.len() >= nb * F::BYTES && r0 + R <= x.rows);
         let ones = _mm256_set1_epi16(1);

@@ -121,11 +121,21 @@ pub struct BlockMatrix {
 
 impl BlockMatrix {
     /// Wraps GGUF block data; `None` if the shape does not fit the format.
-    pub fn new(format: BlockFormat, rows: usize, cols: usize, data: Vec<u8>) -> Option<BlockMatrix> {
+    pub fn new(
+        format: BlockFormat,
+        rows: usize,
+        cols: usize,
+        data: Vec<u8>,
+    ) -> Option<BlockMatrix> {
         if cols % BLOCK != 0 || data.len() != rows * cols / BLOCK * format.block_bytes() {
             return None;
         }
-        Some(BlockMatrix { format, rows, cols, data })
+        Some(BlockMatrix {
+            format,
+            rows,
+            cols,
+            data,
+        })
     }
 
     pub fn rows(&self) -> usize {
@@ -194,8 +204,16 @@ impl BlockMatrix {
                 BlockFormat::Q4_0 | BlockFormat::Q4_1 | BlockFormat::Q5_0 => {
                     let (offset, qs, qh) = match self.format {
                         BlockFormat::Q4_0 => (-8.0 * d, &block[2..18], 0u32),
-                        BlockFormat::Q4_1 => (f16::from_le_bytes([block[2], block[3]]).to_f32(), &block[4..20], 0u32),
-                        _ => (-16.0 * d, &block[6..22], u32::from_le_bytes([block[2], block[3], block[4], block[5]])),
+                        BlockFormat::Q4_1 => (
+                            f16::from_le_bytes([block[2], block[3]]).to_f32(),
+                            &block[4..20],
+                            0u32,
+                        ),
+                        _ => (
+                            -16.0 * d,
+                            &block[6..22],
+                            u32::from_le_bytes([block[2], block[3], block[4], block[5]]),
+                        ),
                     };
                     for half in 0..2 {
                         for i in 0..16 {
@@ -225,8 +243,12 @@ mod tests {
 
     fn check(dtype: GgmlDType, format: BlockFormat) {
         let (n, k, m) = (40, 96, 3);
-        let w: Vec<f32> = (0..n * k).map(|i| ((i * 37 % 101) as f32 - 50.0) / 31.0).collect();
-        let x: Vec<f32> = (0..m * k).map(|i| ((i * 53 % 97) as f32 - 48.0) / 17.0).collect();
+        let w: Vec<f32> = (0..n * k)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 31.0)
+            .collect();
+        let x: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 53 % 97) as f32 - 48.0) / 17.0)
+            .collect();
         let wt = Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap();
         let q = QTensor::quantize(&wt, dtype).unwrap();
         let matrix = BlockMatrix::new(format, n, k, q.data().unwrap().to_vec()).unwrap();
@@ -235,19 +257,38 @@ mod tests {
         let mut out = vec![0f32; m * n];
         matrix.matmul(&xq, &mut out);
         // Reference: dequantized weights against the exact activations.
-        let deq = q.dequantize(&Device::Cpu).unwrap().to_vec2::<f32>().unwrap();
+        let deq = q
+            .dequantize(&Device::Cpu)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         for r in 0..m {
             for j in 0..n {
-                assert_eq!(matrix.dequantize_row(j), deq[j], "{format:?} dequantization of row {j}");
+                assert_eq!(
+                    matrix.dequantize_row(j),
+                    deq[j],
+                    "{format:?} dequantization of row {j}"
+                );
                 // Against the quantized activations the kernels are exact up to float rounding.
                 let exact: f32 = (0..k)
-                    .map(|c| deq[j][c] * xq.values[r * k + c] as f32 * xq.scale[r * k / BLOCK + c / BLOCK])
+                    .map(|c| {
+                        deq[j][c]
+                            * xq.values[r * k + c] as f32
+                            * xq.scale[r * k / BLOCK + c / BLOCK]
+                    })
                     .sum();
                 let got = out[r * n + j];
                 // Q4_1's offset uses `dx·Σq` stored as f16 (as block_q8_1 does): up to ~0.5% per row.
-                let rel = if format == BlockFormat::Q4_1 { 1e-2 } else { 1e-4 };
+                let rel = if format == BlockFormat::Q4_1 {
+                    1e-2
+                } else {
+                    1e-4
+                };
                 let tol = rel * exact.abs().max(1.0);
-                assert!((got - exact).abs() <= tol, "{format:?} ({r},{j}): {got} vs {exact}");
+                assert!(
+                    (got - exact).abs() <= tol,
+                    "{format:?} ({r},{j}): {got} vs {exact}"
+                );
             }
         }
     }
@@ -269,9 +310,14 @@ mod tests {
             (GgmlDType::Q8_0, BlockFormat::Q8_0),
         ] {
             let (n, k) = (8, 256);
-            let w: Vec<f32> = (0..n * k).map(|i| ((i * 29 % 89) as f32 - 44.0) / 13.0).collect();
-            let x: Vec<f32> = (0..k).map(|i| ((i * 71 % 83) as f32 - 41.0) / 7.0).collect();
-            let q = QTensor::quantize(&Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap(), dtype).unwrap();
+            let w: Vec<f32> = (0..n * k)
+                .map(|i| ((i * 29 % 89) as f32 - 44.0) / 13.0)
+                .collect();
+            let x: Vec<f32> = (0..k)
+                .map(|i| ((i * 71 % 83) as f32 - 41.0) / 7.0)
+                .collect();
+            let q = QTensor::quantize(&Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap(), dtype)
+                .unwrap();
             let data = q.data().unwrap().to_vec();
             let mut xq = QuantizedRows::default();
             xq.quantize(&x, 1, k);
@@ -280,7 +326,10 @@ mod tests {
                 let row = &data[j * rb..(j + 1) * rb];
                 let fast = (kernels::select(format).one)(row, &xq, 0);
                 let slow = kernels::scalar(format, row, &xq, 0);
-                assert!((fast - slow).abs() <= 1e-3 * slow.abs().max(1.0), "{format:?}: {fast} vs {slow}");
+                assert!(
+                    (fast - slow).abs() <= 1e-3 * slow.abs().max(1.0),
+                    "{format:?}: {fast} vs {slow}"
+                );
             }
         }
     }

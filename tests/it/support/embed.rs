@@ -1,8 +1,6 @@
 //! The default embedder, through the model store (pulled on first use), shared by the
 //! embedding, index and retrieval tests.
 
-#![allow(dead_code)]
-
 use retask::engine::embed::BertEmbedder;
 use retask::store::{Store, DEFAULT_EMBEDDER};
 use std::path::PathBuf;

@@ -2,15 +2,13 @@
 //! validates against its schema and the semantic rules, and the loader sees what the issue
 //! promises (134 records, 100 evaluation videos with gold graphs and requirements, 600 pairs).
 
-mod data_support;
-
 use retask::data::layout::Layout;
 use retask::data::schema::stale_schemas;
 use retask::data::{check::check_dataset, Dataset, Tier};
 
 #[test]
 fn committed_schemas_match_the_rust_types() {
-    let stale = stale_schemas(&Layout::new(data_support::committed()));
+    let stale = stale_schemas(&Layout::new(crate::support::data::committed()));
     assert!(
         stale.is_empty(),
         "regenerate with `retask data build`: {stale:?}"
@@ -19,7 +17,7 @@ fn committed_schemas_match_the_rust_types() {
 
 #[test]
 fn every_committed_file_is_valid() {
-    let report = check_dataset(&data_support::committed());
+    let report = check_dataset(&crate::support::data::committed());
     let errors: Vec<String> = report.errors.iter().map(|e| e.to_string()).collect();
     assert!(errors.is_empty(), "{}", errors.join("\n"));
     // records + split + vocabulary + substitutions + lexicon + pairs + 134 silver + 100 gold

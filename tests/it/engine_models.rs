@@ -10,41 +10,53 @@ use retask::engine::{
     EngineError, GenerateOptions, GenerateRequest, Llm, Message, Prompt, SamplingOptions,
     StopReason, TextGenerator,
 };
-use retask::store::Store;
-use std::path::PathBuf;
-use std::sync::OnceLock;
 
-const SMOLLM2: &str = "smollm2-135m-instruct";
-const GEMMA3: &str = "gemma3-270m";
-
-fn model_path(id: &str) -> PathBuf {
-    let store = Store::open_default().expect("model store");
-    store.ensure(id).unwrap_or_else(|e| panic!("cannot get {id}: {e}")).path
-}
-
-fn load(id: &str) -> Llm {
-    retask::engine::configure_threads(2);
-    Llm::load(&model_path(id), id, &LoadOptions::default()).expect("model loads")
-}
+use crate::support::models::{llm, model_path, GEMMA3, SMOLLM2};
 
 fn smollm2() -> std::sync::MutexGuard<'static, Llm> {
-    static M: OnceLock<std::sync::Mutex<Llm>> = OnceLock::new();
-    M.get_or_init(|| std::sync::Mutex::new(load(SMOLLM2))).lock().unwrap_or_else(|e| e.into_inner())
+    llm(SMOLLM2)
 }
 
 fn gemma3() -> std::sync::MutexGuard<'static, Llm> {
-    static M: OnceLock<std::sync::Mutex<Llm>> = OnceLock::new();
-    M.get_or_init(|| std::sync::Mutex::new(load(GEMMA3))).lock().unwrap_or_else(|e| e.into_inner())
+    llm(GEMMA3)
 }
 
 fn greedy(max_tokens: usize) -> GenerateOptions {
-    GenerateOptions { max_tokens, sampling: SamplingOptions::greedy(), ..GenerateOptions::default() }
+    GenerateOptions {
+        max_tokens,
+        sampling: SamplingOptions::greedy(),
+        ..GenerateOptions::default()
+    }
 }
 
 const KITCHEN_TOOLS: &[&str] = &[
-    "knife", "spoon", "spatula", "whisk", "pan", "pot", "ladle", "grater", "peeler", "tongs",
-    "board", "blender", "mixer", "colander", "sieve", "fork", "oven", "skillet", "processor",
-    "scissors", "opener", "rolling", "mandoline", "thermometer", "scale", "kettle", "toaster",
+    "knife",
+    "spoon",
+    "spatula",
+    "whisk",
+    "pan",
+    "pot",
+    "ladle",
+    "grater",
+    "peeler",
+    "tongs",
+    "board",
+    "blender",
+    "mixer",
+    "colander",
+    "sieve",
+    "fork",
+    "oven",
+    "skillet",
+    "processor",
+    "scissors",
+    "opener",
+    "rolling",
+    "mandoline",
+    "thermometer",
+    "scale",
+    "kettle",
+    "toaster",
 ];
 
 #[test]
@@ -60,7 +72,11 @@ fn smollm2_names_a_kitchen_tool() {
         ))
         .unwrap();
     let answer = g.text.to_lowercase();
-    assert!(KITCHEN_TOOLS.iter().any(|t| answer.contains(t)), "answer: {:?}", g.text);
+    assert!(
+        KITCHEN_TOOLS.iter().any(|t| answer.contains(t)),
+        "answer: {:?}",
+        g.text
+    );
 }
 
 #[test]
@@ -68,15 +84,30 @@ fn smollm2_stops_at_its_end_of_turn_token() {
     let mut llm = smollm2();
     let g = llm
         .generate(&GenerateRequest::chat(
-            vec![Message::system("Answer briefly."), Message::user("Name one kitchen tool.")],
+            vec![
+                Message::system("Answer briefly."),
+                Message::user("Name one kitchen tool."),
+            ],
             greedy(96),
         ))
         .unwrap();
-    assert_eq!(g.stats.stop_reason, StopReason::EndOfTurn, "answer: {:?}", g.text);
-    assert!(!g.text.is_empty() && !g.text.contains("<|im_end|>"), "{:?}", g.text);
+    assert_eq!(
+        g.stats.stop_reason,
+        StopReason::EndOfTurn,
+        "answer: {:?}",
+        g.text
+    );
+    assert!(
+        !g.text.is_empty() && !g.text.contains("<|im_end|>"),
+        "{:?}",
+        g.text
+    );
     let eot = llm.tokenizer().token_id("<|im_end|>").unwrap();
     assert!(llm.stop_tokens().contains(&eot));
-    assert!(!g.tokens.contains(&eot), "the end-of-turn token is not part of the output");
+    assert!(
+        !g.tokens.contains(&eot),
+        "the end-of-turn token is not part of the output"
+    );
 }
 
 #[test]
@@ -84,7 +115,10 @@ fn gemma3_completes_a_sequence() {
     // The wheel holds the base model: test it as a completion model.
     let mut llm = gemma3();
     let g = llm
-        .generate(&GenerateRequest { prompt: Prompt::Raw("Monday, Tuesday, Wednesday,".into()), options: greedy(4) })
+        .generate(&GenerateRequest {
+            prompt: Prompt::Raw("Monday, Tuesday, Wednesday,".into()),
+            options: greedy(4),
+        })
         .unwrap();
     assert!(g.text.contains("Thursday"), "completion: {:?}", g.text);
 }
@@ -92,16 +126,30 @@ fn gemma3_completes_a_sequence() {
 #[test]
 fn gemma3_chat_template_renders_turns_and_generation_stops() {
     let mut llm = gemma3();
-    let rendered = llm.render_chat(&[Message::system("Be brief."), Message::user("Name a fruit.")]).unwrap();
-    assert_eq!(rendered, "<bos><start_of_turn>user\nBe brief.\n\nName a fruit.<end_of_turn>\n<start_of_turn>model\n");
-    let tokens = llm.prompt_tokens(&Prompt::Chat(vec![Message::user("Hi")])).unwrap();
+    let rendered = llm
+        .render_chat(&[Message::system("Be brief."), Message::user("Name a fruit.")])
+        .unwrap();
+    assert_eq!(
+        rendered,
+        "<bos><start_of_turn>user\nBe brief.\n\nName a fruit.<end_of_turn>\n<start_of_turn>model\n"
+    );
+    let tokens = llm
+        .prompt_tokens(&Prompt::Chat(vec![Message::user("Hi")]))
+        .unwrap();
     let bos = llm.tokenizer().bos.unwrap();
     let sot = llm.tokenizer().token_id("<start_of_turn>").unwrap();
-    assert_eq!(&tokens[..2], &[bos, sot], "BOS and the turn marker are single tokens");
+    assert_eq!(
+        &tokens[..2],
+        &[bos, sot],
+        "BOS and the turn marker are single tokens"
+    );
     let eot = llm.tokenizer().token_id("<end_of_turn>").unwrap();
     assert!(llm.stop_tokens().contains(&eot));
     let g = llm
-        .generate(&GenerateRequest::chat(vec![Message::user("Name a fruit.")], greedy(32)))
+        .generate(&GenerateRequest::chat(
+            vec![Message::user("Name a fruit.")],
+            greedy(32),
+        ))
         .unwrap();
     assert!(!g.text.trim().is_empty());
     assert!(!g.text.contains("<end_of_turn>"), "{:?}", g.text);
@@ -114,13 +162,20 @@ fn same_seed_same_output_for_both_models() {
             llm.clear_prefix_cache();
             let options = GenerateOptions {
                 max_tokens: 24,
-                sampling: SamplingOptions { seed, temperature: 1.0, ..SamplingOptions::default() },
+                sampling: SamplingOptions {
+                    seed,
+                    temperature: 1.0,
+                    ..SamplingOptions::default()
+                },
                 ignore_eos: true,
                 ..GenerateOptions::default()
             };
-            llm.generate(&GenerateRequest::chat(vec![Message::user("Tell me about spoons.")], options))
-                .unwrap()
-                .tokens
+            llm.generate(&GenerateRequest::chat(
+                vec![Message::user("Tell me about spoons.")],
+                options,
+            ))
+            .unwrap()
+            .tokens
         };
         let a = run(llm, 11);
         let b = run(llm, 11);
@@ -136,7 +191,10 @@ fn stop_strings_end_generation() {
     let mut options = greedy(64);
     options.stop_strings = vec!["2".into()];
     let g = llm
-        .generate(&GenerateRequest { prompt: Prompt::Raw("Count: 0, 1,".into()), options })
+        .generate(&GenerateRequest {
+            prompt: Prompt::Raw("Count: 0, 1,".into()),
+            options,
+        })
         .unwrap();
     assert_eq!(g.stats.stop_reason, StopReason::StopString, "{:?}", g.text);
     assert!(!g.text.contains('2'), "{:?}", g.text);
@@ -155,7 +213,12 @@ fn tokenizers_round_trip_and_keep_special_tokens_whole() {
         let tok = llm.tokenizer();
         for text in ROUND_TRIP_TEXTS {
             let ids = tok.encode(text).unwrap();
-            assert_eq!(&tok.decode(&ids), text, "{}: round trip", llm.info().architecture);
+            assert_eq!(
+                &tok.decode(&ids),
+                text,
+                "{}: round trip",
+                llm.info().architecture
+            );
         }
     }
     let s = smollm2();
@@ -164,7 +227,10 @@ fn tokenizers_round_trip_and_keep_special_tokens_whole() {
         let ids = tok.encode(special).unwrap();
         assert_eq!(ids, vec![tok.token_id(special).unwrap()], "{special}");
     }
-    assert_eq!(tok.encode("<|im_start|>user\nhi<|im_end|>").unwrap()[0], tok.token_id("<|im_start|>").unwrap());
+    assert_eq!(
+        tok.encode("<|im_start|>user\nhi<|im_end|>").unwrap()[0],
+        tok.token_id("<|im_start|>").unwrap()
+    );
     // SmolLM2's pre-tokenizer splits digits one by one.
     assert_eq!(tok.encode("12345").unwrap().len(), 5);
     let g = gemma3();
@@ -178,7 +244,10 @@ fn tokenizers_round_trip_and_keep_special_tokens_whole() {
 fn last_logits(llm: &Llm, tokens: &[u32]) -> Vec<f32> {
     let mut cache = llm.model().new_cache();
     llm.model()
-        .forward(&mut [SeqInput { tokens, cache: &mut cache }])
+        .forward(&mut [SeqInput {
+            tokens,
+            cache: &mut cache,
+        }])
         .unwrap()
         .squeeze(0)
         .unwrap()
@@ -188,7 +257,10 @@ fn last_logits(llm: &Llm, tokens: &[u32]) -> Vec<f32> {
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 /// Mean negative log-likelihood of `tokens[1..]` given the preceding tokens.
@@ -214,13 +286,21 @@ fn gemma3_differs_from_candle_transformers_only_by_its_activation() {
     let reference = std::sync::Mutex::new({
         let mut file = std::fs::File::open(&path).unwrap();
         let content = candle_core::quantized::gguf_file::Content::read(&mut file).unwrap();
-        candle_transformers::models::quantized_gemma3::ModelWeights::from_gguf(content, &mut file, &Device::Cpu).unwrap()
+        candle_transformers::models::quantized_gemma3::ModelWeights::from_gguf(
+            content,
+            &mut file,
+            &Device::Cpu,
+        )
+        .unwrap()
     });
     let theirs = |t: &[u32]| -> Vec<f32> {
         reference
             .lock()
             .unwrap()
-            .forward(&Tensor::new(t, &Device::Cpu).unwrap().unsqueeze(0).unwrap(), 0)
+            .forward(
+                &Tensor::new(t, &Device::Cpu).unwrap().unsqueeze(0).unwrap(),
+                0,
+            )
             .unwrap()
             .flatten_all()
             .unwrap()
@@ -231,8 +311,14 @@ fn gemma3_differs_from_candle_transformers_only_by_its_activation() {
     let tokens = llm.prompt_tokens(&Prompt::Raw(text.into())).unwrap();
     let ours_nll = mean_nll(|p| last_logits(&llm, p), &tokens);
     let theirs_nll = mean_nll(theirs, &tokens);
-    assert!(ours_nll < theirs_nll, "ours {ours_nll:.3} nats/token vs candle-transformers {theirs_nll:.3}");
-    assert!(ours_nll < 3.5, "a 270M model should predict this sentence well, got {ours_nll:.3} nats/token");
+    assert!(
+        ours_nll < theirs_nll,
+        "ours {ours_nll:.3} nats/token vs candle-transformers {theirs_nll:.3}"
+    );
+    assert!(
+        ours_nll < 3.5,
+        "a 270M model should predict this sentence well, got {ours_nll:.3} nats/token"
+    );
 }
 
 #[test]
@@ -244,44 +330,106 @@ fn prefix_reuse_gives_the_same_answer_faster() {
     let first = llm.generate(&ask("What is a ladle for?")).unwrap();
     assert_eq!(first.stats.reused_prompt_tokens, 0);
     let second = llm.generate(&ask("What is a whisk for?")).unwrap();
-    assert!(second.stats.reused_prompt_tokens > 60, "reused {}", second.stats.reused_prompt_tokens);
+    assert!(
+        second.stats.reused_prompt_tokens > 60,
+        "reused {}",
+        second.stats.reused_prompt_tokens
+    );
     llm.clear_prefix_cache();
     let fresh = llm.generate(&ask("What is a whisk for?")).unwrap();
-    assert_eq!(second.tokens, fresh.tokens, "a reused prefix must not change the output");
+    assert_eq!(
+        second.tokens, fresh.tokens,
+        "a reused prefix must not change the output"
+    );
 }
 
 #[test]
 fn kv_cache_truncate_and_copy_reproduce_fresh_runs() {
     let llm = smollm2();
-    let prefix = llm.prompt_tokens(&Prompt::Raw("In the kitchen there is a".into())).unwrap();
+    let prefix = llm
+        .prompt_tokens(&Prompt::Raw("In the kitchen there is a".into()))
+        .unwrap();
     let mut cache = llm.model().new_cache();
-    llm.model().forward(&mut [SeqInput { tokens: &prefix, cache: &mut cache }]).unwrap();
+    llm.model()
+        .forward(&mut [SeqInput {
+            tokens: &prefix,
+            cache: &mut cache,
+        }])
+        .unwrap();
     let mut copy = cache.try_clone().unwrap();
-    let a = llm.model().forward(&mut [SeqInput { tokens: &[7000], cache: &mut cache }]).unwrap();
-    let b = llm.model().forward(&mut [SeqInput { tokens: &[7000], cache: &mut copy }]).unwrap();
+    let a = llm
+        .model()
+        .forward(&mut [SeqInput {
+            tokens: &[7000],
+            cache: &mut cache,
+        }])
+        .unwrap();
+    let b = llm
+        .model()
+        .forward(&mut [SeqInput {
+            tokens: &[7000],
+            cache: &mut copy,
+        }])
+        .unwrap();
     assert_eq!(a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
     // Truncate back to the prefix and take another branch; compare with a fresh full run.
     cache.truncate(prefix.len());
-    let branch: Vec<f32> =
-        llm.model().forward(&mut [SeqInput { tokens: &[9000], cache: &mut cache }]).unwrap().squeeze(0).unwrap().to_vec1().unwrap();
+    let branch: Vec<f32> = llm
+        .model()
+        .forward(&mut [SeqInput {
+            tokens: &[9000],
+            cache: &mut cache,
+        }])
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
     let mut full = prefix.clone();
     full.push(9000);
     let diff = max_abs_diff(&branch, &last_logits(&llm, &full));
-    assert!(diff <= 1e-3, "truncated-cache branch differs from a fresh run by {diff}");
+    assert!(
+        diff <= 1e-3,
+        "truncated-cache branch differs from a fresh run by {diff}"
+    );
 }
 
 #[test]
 fn batched_forward_matches_single_sequences() {
     let llm = gemma3();
-    let prompts = ["The oven is", "Knives belong in the", "Wash the vegetables before you"];
-    let token_lists: Vec<Vec<u32>> = prompts.iter().map(|p| llm.prompt_tokens(&Prompt::Raw((*p).into())).unwrap()).collect();
-    let mut caches: Vec<_> = token_lists.iter().map(|_| llm.model().new_cache()).collect();
-    let mut inputs: Vec<SeqInput> =
-        token_lists.iter().zip(caches.iter_mut()).map(|(t, c)| SeqInput { tokens: t, cache: c }).collect();
-    let batched = llm.model().forward(&mut inputs).unwrap().to_vec2::<f32>().unwrap();
+    let prompts = [
+        "The oven is",
+        "Knives belong in the",
+        "Wash the vegetables before you",
+    ];
+    let token_lists: Vec<Vec<u32>> = prompts
+        .iter()
+        .map(|p| llm.prompt_tokens(&Prompt::Raw((*p).into())).unwrap())
+        .collect();
+    let mut caches: Vec<_> = token_lists
+        .iter()
+        .map(|_| llm.model().new_cache())
+        .collect();
+    let mut inputs: Vec<SeqInput> = token_lists
+        .iter()
+        .zip(caches.iter_mut())
+        .map(|(t, c)| SeqInput {
+            tokens: t,
+            cache: c,
+        })
+        .collect();
+    let batched = llm
+        .model()
+        .forward(&mut inputs)
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap();
     for (i, tokens) in token_lists.iter().enumerate() {
         let diff = max_abs_diff(&batched[i], &last_logits(&llm, tokens));
-        assert!(diff <= 1e-2, "sequence {i}: batched logits differ by {diff}");
+        assert!(
+            diff <= 1e-2,
+            "sequence {i}: batched logits differ by {diff}"
+        );
     }
 }
 
@@ -306,7 +454,10 @@ fn prompt_longer_than_the_context_is_a_clear_error() {
     let mut llm = smollm2();
     let ctx = llm.info().context_length;
     let err = llm
-        .generate(&GenerateRequest { prompt: Prompt::Tokens(vec![100; ctx + 5]), options: greedy(4) })
+        .generate(&GenerateRequest {
+            prompt: Prompt::Tokens(vec![100; ctx + 5]),
+            options: greedy(4),
+        })
         .unwrap_err();
     assert!(matches!(err, EngineError::ContextOverflow { .. }), "{err}");
     assert!(err.to_string().contains("context window"), "{err}");
@@ -318,14 +469,18 @@ fn truncated_and_foreign_files_are_errors_not_panics() {
     let source = std::fs::read(model_path(SMOLLM2)).unwrap();
     let truncated = dir.path().join("truncated.gguf");
     std::fs::write(&truncated, &source[..source.len() / 3]).unwrap();
-    let err = Llm::load(&truncated, "t", &LoadOptions::default()).err().expect("truncated file must fail");
+    let err = Llm::load(&truncated, "t", &LoadOptions::default())
+        .err()
+        .expect("truncated file must fail");
     assert!(err.to_string().contains("truncated"), "{err}");
     let header_only = dir.path().join("header.gguf");
     std::fs::write(&header_only, &source[..4096]).unwrap();
     assert!(Llm::load(&header_only, "t", &LoadOptions::default()).is_err());
     let garbage = dir.path().join("garbage.gguf");
     std::fs::write(&garbage, b"this is not a model").unwrap();
-    let err = Llm::load(&garbage, "t", &LoadOptions::default()).err().expect("garbage must fail");
+    let err = Llm::load(&garbage, "t", &LoadOptions::default())
+        .err()
+        .expect("garbage must fail");
     assert!(err.to_string().contains("garbage.gguf"), "{err}");
 }
 
@@ -345,9 +500,14 @@ fn unsupported_architecture_names_itself_and_the_supported_ones() {
     gguf_file::write(&mut file, &meta_refs, &[("token_embd.weight", &t)]).unwrap();
     drop(file);
     let mut gguf = retask::engine::gguf::GgufFile::open(&path).unwrap();
-    let err = retask::engine::models::load(&mut gguf).err().expect("mamba is not supported");
+    let err = retask::engine::models::load(&mut gguf)
+        .err()
+        .expect("mamba is not supported");
     let msg = err.to_string();
-    assert!(msg.contains("mamba") && msg.contains("llama") && msg.contains("gemma3"), "{msg}");
+    assert!(
+        msg.contains("mamba") && msg.contains("llama") && msg.contains("gemma3"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -362,7 +522,9 @@ fn native_kernels_agree_with_candle_kernels() {
             .tensor_infos
             .iter()
             .filter(|(n, i)| {
-                (n.starts_with("blk.0.") || n.starts_with("blk.17.") || n.as_str() == "token_embd.weight")
+                (n.starts_with("blk.0.")
+                    || n.starts_with("blk.17.")
+                    || n.as_str() == "token_embd.weight")
                     && i.shape.dims().len() == 2
                     && BlockFormat::from_ggml(i.ggml_dtype).is_some()
             })
@@ -373,8 +535,16 @@ fn native_kernels_agree_with_candle_kernels() {
             let qt = gguf.tensor(&name).unwrap();
             let (n, k) = qt.shape().dims2().unwrap();
             let m = 3;
-            let x: Vec<f32> = (0..m * k).map(|i| (i * 7919 % 1000) as f32 / 500.0 - 1.0).collect();
-            let matrix = BlockMatrix::new(BlockFormat::from_ggml(qt.dtype()).unwrap(), n, k, qt.data().unwrap().into_owned()).unwrap();
+            let x: Vec<f32> = (0..m * k)
+                .map(|i| (i * 7919 % 1000) as f32 / 500.0 - 1.0)
+                .collect();
+            let matrix = BlockMatrix::new(
+                BlockFormat::from_ggml(qt.dtype()).unwrap(),
+                n,
+                k,
+                qt.data().unwrap().into_owned(),
+            )
+            .unwrap();
             let mut xq = QuantizedRows::default();
             xq.quantize(&x, m, k);
             let mut ours = vec![0f32; m * n];
@@ -389,7 +559,10 @@ fn native_kernels_agree_with_candle_kernels() {
                 .unwrap();
             let scale = theirs.iter().fold(1f32, |a, b| a.max(b.abs()));
             let diff = max_abs_diff(&ours, &theirs);
-            assert!(diff <= 1e-5 * scale, "{id} {name}: max diff {diff} (max |y| {scale})");
+            assert!(
+                diff <= 1e-5 * scale,
+                "{id} {name}: max diff {diff} (max |y| {scale})"
+            );
         }
     }
     // End to end the two differ a little more: an activation that lands on an int8 rounding
@@ -399,12 +572,18 @@ fn native_kernels_agree_with_candle_kernels() {
     let reference = Llm::load(
         &model_path(SMOLLM2),
         SMOLLM2,
-        &LoadOptions { kernels: Kernels::Candle, ..LoadOptions::default() },
+        &LoadOptions {
+            kernels: Kernels::Candle,
+            ..LoadOptions::default()
+        },
     )
     .unwrap();
     let text = "Fill the kettle with water, boil it, and pour it over the tea leaves in the pot.";
     let tokens = llm.prompt_tokens(&Prompt::Raw(text.into())).unwrap();
     let ours = mean_nll(|p| last_logits(&llm, p), &tokens);
     let theirs = mean_nll(|p| last_logits(&reference, p), &tokens);
-    assert!((ours - theirs).abs() < 0.05, "mean NLL ours {ours:.4} vs candle kernels {theirs:.4}");
+    assert!(
+        (ours - theirs).abs() < 0.05,
+        "mean NLL ours {ours:.4} vs candle kernels {theirs:.4}"
+    );
 }

@@ -1,6 +1,5 @@
 //! Helpers for the model-store tests: a stand-in Hugging Face hub on 127.0.0.1 and tiny
 //! synthetic GGUF files.
-#![allow(dead_code)]
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Cursor, Write};

@@ -1,9 +1,7 @@
 //! The Rust embedder against sentence-transformers: the fixture holds the vectors that
 //! `scripts/embed_reference.py fixture` computed from the same model files.
 
-mod embed_support;
-
-use embed_support::{cosine, default_embedder};
+use crate::support::embed::{cosine, default_embedder};
 use retask::engine::embed::Embedder;
 use serde::Deserialize;
 

@@ -1,11 +1,9 @@
 //! `retask models ...` end to end, as a user runs it. Environment variables (`HF_ENDPOINT`,
 //! `HF_HOME`, `RETASK_HOME`) are set on the child process only, so tests stay independent.
 
-mod support_store;
-
 use std::process::{Command, Output};
 
-use support_store::{sha256_hex, tiny_gguf, HubServer};
+use crate::support::store::{sha256_hex, tiny_gguf, HubServer};
 
 fn retask(args: &[&str], env: &[(&str, &str)]) -> Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_retask"));

@@ -1,6 +1,5 @@
 //! Helpers shared by the `data_*` tests: a scratch copy of the committed dataset. Each test
 //! crate uses a subset, hence the `dead_code` allowance.
-#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 

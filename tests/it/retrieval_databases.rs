@@ -1,8 +1,6 @@
 //! The goal-step and spatial databases: retrieval, persistence, and the dataset split.
 
-mod embed_support;
-
-use embed_support::default_embedder;
+use crate::support::embed::default_embedder;
 use retask::data::{Dataset, Edge, ObjectCategory, ObjectNode, Relation, SceneGraph};
 use retask::engine::embed::Embedder;
 use retask::index::IndexError;

@@ -5,43 +5,22 @@
 
 use retask::engine::json::vocab::{trie_token_bytes, EngineTokEnv};
 use retask::engine::json::{self, JsonGenerationError};
-use retask::engine::llm::LoadOptions;
 use retask::engine::{
     GenerateOptions, GenerateRequest, Llm, Message, Prompt, SamplingOptions, StopReason,
     TextGenerator,
 };
 use serde_json::{json, Value};
-use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::sync::MutexGuard;
 use toktrie::{TokTrie, TokenizerEnv};
 
-const MODELS: [&str; 2] = ["smollm2-135m-instruct", "gemma3-270m"];
+const MODELS: [&str; 2] = [
+    crate::support::models::SMOLLM2,
+    crate::support::models::GEMMA3,
+];
 const SEEDS: u64 = 20;
 
-/// One loaded model per id, shared by the tests; the lock also keeps two tests from decoding
-/// at once on a small machine.
 fn model(id: &str) -> MutexGuard<'static, Llm> {
-    static LOADED: OnceLock<Vec<(String, Mutex<Llm>)>> = OnceLock::new();
-    let all = LOADED.get_or_init(|| {
-        retask::engine::configure_threads(
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1),
-        );
-        let store = retask::store::Store::open_default().expect("model store");
-        MODELS
-            .iter()
-            .map(|&id| {
-                let path = store.ensure(id).expect("model is in the store").path;
-                let llm = Llm::load(&path, id, &LoadOptions::default()).expect("model loads");
-                (id.to_owned(), Mutex::new(llm))
-            })
-            .collect()
-    });
-    let (_, m) = all
-        .iter()
-        .find(|(name, _)| name == id)
-        .expect("known model");
-    m.lock().unwrap_or_else(|p| p.into_inner())
+    crate::support::models::llm(id)
 }
 
 fn ids() -> Vec<String> {

@@ -1,14 +1,12 @@
 //! Model specs that need no download: local paths, unknown ids, an empty store, a broken
 //! local manifest, and a missing Python.
 
-mod support_store;
-
 use std::path::PathBuf;
 
+use crate::support::store::tiny_gguf;
 use retask::store::{
     ModelKind, PullOptions, SourceKind, Store, StoreError, DEFAULT_EMBEDDER, DEFAULT_LLM,
 };
-use support_store::tiny_gguf;
 
 fn empty_store() -> (tempfile::TempDir, Store) {
     let tmp = tempfile::tempdir().unwrap();

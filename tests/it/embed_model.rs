@@ -2,12 +2,10 @@
 //! not change a vector; the forward pass agrees with candle-transformers' BERT; bad model
 //! directories give errors that name the file.
 
-mod embed_support;
-
+use crate::support::embed::{cosine, default_embedder, default_embedder_dir};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use candle_transformers::models::bert::{BertModel, Config};
-use embed_support::{cosine, default_embedder, default_embedder_dir};
 use retask::engine::embed::{BertEmbedder, EmbedError, Embedder, Pooling};
 
 const TEXTS: [&str; 6] = [

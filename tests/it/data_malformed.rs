@@ -3,8 +3,6 @@
 //! case corrupts one gold file of a scratch copy of the dataset and runs the real checks
 //! (`retask data check` and the library it calls).
 
-mod data_support;
-
 use retask::data::check::check_dataset;
 use serde_json::Value;
 use std::path::Path;
@@ -13,8 +11,8 @@ use std::process::Command;
 /// Applies `corrupt` to the first gold file of a scratch copy and returns every reported
 /// problem (as text) together with the corrupted file's name.
 fn problems_after(corrupt: impl FnOnce(&mut Value)) -> (Vec<String>, String) {
-    let (_guard, data) = data_support::scratch_copy();
-    let file = data_support::first_gold(&data);
+    let (_guard, data) = crate::support::data::scratch_copy();
+    let file = crate::support::data::first_gold(&data);
     let mut value: Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
     corrupt(&mut value);
     std::fs::write(&file, serde_json::to_string_pretty(&value).unwrap()).unwrap();
@@ -117,8 +115,8 @@ fn an_action_object_missing_from_the_graph_is_rejected() {
 
 #[test]
 fn the_cli_exits_non_zero_and_names_the_problem() {
-    let (_guard, data) = data_support::scratch_copy();
-    let file = data_support::first_gold(&data);
+    let (_guard, data) = crate::support::data::scratch_copy();
+    let file = crate::support::data::first_gold(&data);
     let text = std::fs::read_to_string(&file).unwrap();
     let mut value: Value = serde_json::from_str(&text).unwrap();
     value["initial"]["edges"][0]["from"] = Value::from("ghost");
@@ -137,7 +135,7 @@ fn the_cli_exits_non_zero_and_names_the_problem() {
     );
     let clean = Command::new(env!("CARGO_BIN_EXE_retask"))
         .args(["data", "check", "--dir"])
-        .arg(Path::new(&data_support::committed()))
+        .arg(Path::new(&crate::support::data::committed()))
         .output()
         .unwrap();
     assert!(

@@ -3,15 +3,13 @@
 //! Every test has its own server, hf-hub cache and store, passed explicitly (no environment
 //! variables), so the tests run in parallel without interfering.
 
-mod support_store;
-
 use std::path::PathBuf;
 
+use crate::support::store::{flip_byte_in_place, sha256_hex, tiny_gguf, HubServer};
 use retask::store::{
     FileStatus, HubFile, HubModelRequest, HubSettings, ModelEntry, ModelFile, ModelKind,
     PullOptions, SourceKind, Store, StoreError,
 };
-use support_store::{flip_byte_in_place, sha256_hex, tiny_gguf, HubServer};
 
 const REPO: &str = "test-org/tiny-llama-GGUF";
 const FILE: &str = "tiny-llama.Q4_0.gguf";

@@ -1,20 +1,18 @@
 //! `retask data build` reproduces the committed derived files exactly and never writes the
 //! hand-made ones (gold graphs, requirements, knowledge).
 
-mod data_support;
-
 use retask::data::build::{build, BuildConfig};
 use retask::data::layout::Layout;
 
 #[test]
 fn rebuilding_changes_nothing_and_spares_gold_files() {
-    let (_guard, data) = data_support::scratch_copy();
+    let (_guard, data) = crate::support::data::scratch_copy();
     let layout = Layout::new(&data);
     // Derived files removed or damaged come back; a gold file edited by hand stays as it is.
     std::fs::remove_file(layout.lexicon()).unwrap();
     std::fs::remove_dir_all(layout.silver_dir()).unwrap();
     std::fs::write(layout.split(), "{}").unwrap();
-    let gold = data_support::first_gold(&data);
+    let gold = crate::support::data::first_gold(&data);
     let edited = std::fs::read_to_string(&gold)
         .unwrap()
         .replace("\"notes\": \"", "\"notes\": \"(edited by a reviewer) ");
@@ -33,7 +31,7 @@ fn rebuilding_changes_nothing_and_spares_gold_files() {
     );
 
     // Everything derived is byte-identical to the committed dataset again.
-    let committed = Layout::new(data_support::committed());
+    let committed = Layout::new(crate::support::data::committed());
     for (ours, theirs) in [
         (layout.records(), committed.records()),
         (layout.split(), committed.split()),

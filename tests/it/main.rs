@@ -1,0 +1,23 @@
+//! The integration tests, one crate (ripgrep's layout): the library, the models and the CLI
+//! are linked once, and models loaded by one test are shared with the rest of the process
+//! (`support::models`). Tests that run a model need it in the model store; they pull it on
+//! first use.
+
+mod support;
+
+mod data_build;
+mod data_files;
+mod data_malformed;
+mod data_pairs;
+mod embed_model;
+mod embed_reference;
+mod engine_models;
+mod engine_reference;
+mod index_vector;
+mod json_constrained;
+mod retrieval_databases;
+mod retrieval_documents;
+mod store_cli;
+mod store_hub;
+mod store_local;
+mod store_pypi;
