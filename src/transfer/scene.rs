@@ -288,8 +288,9 @@ mod tests {
             .filter(|p| p.problem.starts_with("cyclic"))
             .collect();
         assert_eq!(cycles.len(), 1, "{problems:?}");
+        // Reported once, walked from the first placed id in order: bag → cup → box → bag.
         assert!(
-            cycles[0].problem.contains("box → bag → cup → box"),
+            cycles[0].problem.contains("bag → cup → box → bag"),
             "{cycles:?}"
         );
     }
