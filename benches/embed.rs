@@ -16,7 +16,7 @@ use candle_nn::VarBuilder;
 use retask::engine::embed::{BertEmbedder, Embedder};
 use retask::store::{Store, DEFAULT_EMBEDDER};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -83,9 +83,11 @@ fn main() {
     }
 }
 
-/// Distinct step descriptions of exactly `words` words from the shared GoalStep annotations.
+/// Distinct step descriptions of exactly `words` words from the GoalStep annotations the
+/// repository carries (`data/sources/`).
 fn step_descriptions(words: usize) -> Vec<String> {
-    let path = shared_dir().join("data/ego4d-goalstep/goalstep_valid.json");
+    let path =
+        retask::data::layout::Layout::new(retask::data::Dataset::default_dir()).goalstep_source();
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let json: serde_json::Value = serde_json::from_str(&text).expect("goalstep_valid.json is JSON");
     fn walk(segments: &serde_json::Value, out: &mut Vec<String>) {
@@ -107,12 +109,6 @@ fn step_descriptions(words: usize) -> Vec<String> {
     chosen.sort();
     chosen.dedup();
     chosen
-}
-
-fn shared_dir() -> PathBuf {
-    std::env::var_os("RETASK_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"))
 }
 
 fn batch_of(sentences: &[String], batch: usize) -> Vec<&str> {

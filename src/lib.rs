@@ -4,16 +4,20 @@
 //! The crate is a library with a thin binary (`src/main.rs`). Modules, in the order data flows:
 //!
 //! - [`store`]: the model manifest and the on-disk model store (pull, verify, resolve).
+//! - [`backend`]: a model spec (manifest id or local file) made into a loaded model.
 //! - [`engine`]: a general offline LLM runtime: GGUF models, tokenizers, chat templates,
 //!   sampling, KV caches, constrained decoding, sentence embeddings. It knows nothing about
 //!   scene graphs or action sequences.
 //! - [`index`]: vector stores over `usearch`: build, save/load, top-k. Also domain-free.
 //! - [`retrieval`]: the paper's goal-step and spatial databases (f_gs, f_s) over [`index`].
+//! - [`bench`]: `retask bench`: models × thread counts in child processes, beside llama.cpp.
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
 
+pub mod backend;
+pub mod bench;
 pub mod data;
 pub mod engine;
 pub mod index;

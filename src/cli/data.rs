@@ -1,16 +1,18 @@
 //! `retask data`: build, check and summarise the Goalstep-Spatial dataset. The work is done by
 //! `retask::data::{build, check, stats}`; this file parses flags and prints.
 
+use super::common::DataArgs;
 use anyhow::Context;
 use retask::data::build::{build, BuildConfig, DEFAULT_PAIRS_SEED, DEFAULT_SPLIT_SEED};
 use retask::data::check::check_dataset;
 use retask::data::layout::Layout;
 use retask::data::stats::render_stats;
 use retask::data::Dataset;
-use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    #[command(flatten)]
+    data: DataArgs,
     #[command(subcommand)]
     command: Command,
 }
@@ -20,9 +22,6 @@ enum Command {
     /// Regenerate every derived file (records, split, silver graphs, lexicon, pairs, schemas)
     /// from the sources. Never writes gold graphs, requirements or knowledge files.
     Build {
-        /// Dataset directory.
-        #[arg(long, default_value_os_t = Dataset::default_dir())]
-        dir: PathBuf,
         /// Seed of the evaluation / retrieval split.
         #[arg(long, default_value_t = DEFAULT_SPLIT_SEED)]
         split_seed: u64,
@@ -32,24 +31,16 @@ enum Command {
     },
     /// Validate every file against its JSON Schema and the semantic rules; exits non-zero and
     /// lists every problem (file, JSON path, what is wrong) when any is found.
-    Check {
-        /// Dataset directory.
-        #[arg(long, default_value_os_t = Dataset::default_dir())]
-        dir: PathBuf,
-    },
+    Check,
     /// Print Table I-style scenario counts, the length of S, object-count and inclusion-ratio
     /// histograms, and feasibility per level.
-    Stats {
-        /// Dataset directory.
-        #[arg(long, default_value_os_t = Dataset::default_dir())]
-        dir: PathBuf,
-    },
+    Stats,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let dir = args.data.resolve()?;
     match args.command {
         Command::Build {
-            dir,
             split_seed,
             pairs_seed,
         } => {
@@ -78,7 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("{} file(s) changed", report.files_changed);
             Ok(())
         }
-        Command::Check { dir } => {
+        Command::Check => {
             let report = check_dataset(&dir);
             if report.is_ok() {
                 println!(
@@ -93,7 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 anyhow::bail!("{} problem(s) in {}", report.errors.len(), dir.display())
             }
         }
-        Command::Stats { dir } => {
+        Command::Stats => {
             let dataset = Dataset::load(&dir)
                 .with_context(|| format!("loading the dataset in {}", dir.display()))?;
             print!("{}", render_stats(&dataset));

@@ -1,9 +1,8 @@
 //! `retask generate`: chat with (or complete text from) a local model, streaming to stdout.
 
-use super::common::{load_llm, ModelArgs};
-use anyhow::Context;
+use super::common::{read_json_schema, ModelArgs};
 use retask::engine::{GenerateOptions, GenerateRequest, Message, Prompt, SamplingOptions};
-use std::io::{Read, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -43,12 +42,16 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let json_schema = args.json_schema.as_ref().map(read_schema).transpose()?;
+    let json_schema = args
+        .json_schema
+        .as_deref()
+        .map(read_json_schema)
+        .transpose()?;
     if let Some(schema) = &json_schema {
         // Refuse an unsupported schema before spending time on loading the model.
         retask::engine::json::check_supported(schema)?;
     }
-    let mut llm = load_llm(&args.model)?;
+    let mut llm = retask::backend::load_llm(&args.model.spec())?;
     if std::env::var_os("RETASK_VERBOSE").is_some() {
         eprintln!("[{}] {}", llm.info().name, retask::engine::simd_report());
     }
@@ -81,20 +84,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let generation = llm.generate_streaming(&request, &mut |text| {
-        let _ = out.write_all(text.as_bytes());
-        let _ = out.flush();
+        if let Err(e) = out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+            stop_on_closed_stdout(e);
+        }
     })?;
-    writeln!(out)?;
-    let s = &generation.stats;
-    if request.options.json_schema.is_some()
-        && s.stop_reason != retask::engine::StopReason::ConstraintComplete
-    {
-        anyhow::bail!(
-            "the JSON document is incomplete: generation stopped ({:?}) after {} tokens; raise --max-tokens",
-            s.stop_reason,
-            s.generated_tokens
-        );
+    if let Err(e) = writeln!(out) {
+        stop_on_closed_stdout(e);
     }
+    if request.options.json_schema.is_some() {
+        // The same completeness rule as `engine::json::generate_json`: an error unless the
+        // grammar finished the document.
+        retask::engine::json::parse_json_generation(&generation)?;
+    }
+    let s = &generation.stats;
     eprintln!(
         "[{}] prompt: {} tokens ({} reused) at {:.1} tok/s | decode: {} tokens at {:.1} tok/s | stop: {:?}",
         llm.info().name,
@@ -108,21 +110,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn read_schema(path: &PathBuf) -> anyhow::Result<serde_json::Value> {
-    let text = if path.as_os_str() == "-" {
-        let mut s = String::new();
-        std::io::stdin()
-            .read_to_string(&mut s)
-            .context("cannot read the schema from stdin")?;
-        s
-    } else {
-        std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the schema file {}", path.display()))?
-    };
-    serde_json::from_str(&text).with_context(|| {
-        format!(
-            "{} is not valid JSON (a JSON Schema document is expected)",
-            path.display()
-        )
-    })
+/// A reader that closed our stdout (`retask generate ... | head`) has all it wants: stop
+/// quietly and successfully, as Unix tools do; any other write error is reported.
+fn stop_on_closed_stdout(error: std::io::Error) -> ! {
+    if error.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("error: cannot write to stdout: {error}");
+    std::process::exit(1);
 }

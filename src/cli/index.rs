@@ -1,21 +1,20 @@
 //! `retask index build|query`: a thin shell over [`retask::retrieval`].
 
+use super::common::{DataArgs, StoreArgs, ThreadArgs};
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
-use retask::data::{Dataset, SceneGraph};
-use retask::engine::embed::{BertEmbedder, Embedder};
-use retask::retrieval::{self, BuildProgress, Database, RetrievalDatabases, Retrieved, DEFAULT_K};
-use retask::store::{Store, DEFAULT_EMBEDDER};
+use retask::backend;
+use retask::data::scene::read_scene_file;
+use retask::engine::embed::Embedder;
+use retask::retrieval::{
+    self, parse_action_list, BuildProgress, Database, RetrievalDatabases, Retrieved, DEFAULT_K,
+};
+use retask::store::DEFAULT_EMBEDDER;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Model store directory. Default: $RETASK_HOME, else $XDG_CACHE_HOME/retask, else
-    /// ~/.cache/retask.
-    #[arg(long, global = true, value_name = "DIR")]
-    home: Option<PathBuf>,
-
     /// Sentence embedder: a model-store id or a directory with model.safetensors,
     /// tokenizer.json and config.json.
     #[arg(long, global = true, default_value = DEFAULT_EMBEDDER, value_name = "ID|DIR")]
@@ -25,9 +24,12 @@ pub struct Args {
     #[arg(long, global = true, value_name = "DIR")]
     dir: Option<PathBuf>,
 
-    /// CPU threads for embedding.
-    #[arg(long, global = true, default_value_t = 2)]
-    threads: usize,
+    #[command(flatten)]
+    store: StoreArgs,
+    #[command(flatten)]
+    threads: ThreadArgs,
+    #[command(flatten)]
+    data: DataArgs,
 
     #[command(subcommand)]
     command: Command,
@@ -40,9 +42,6 @@ enum Command {
     /// Evaluation records never enter them. Loads and keeps existing databases when they
     /// already hold exactly the current documents (so re-running is cheap); --force rebuilds.
     Build {
-        /// Dataset directory.
-        #[arg(long, value_name = "DIR")]
-        data: Option<PathBuf>,
         /// Rebuild even when the saved databases are current.
         #[arg(long)]
         force: bool,
@@ -69,9 +68,6 @@ struct QueryArgs {
     /// Query with a dataset video's own S (goalstep) or initial graph G (spatial).
     #[arg(long, value_name = "VIDEO_ID")]
     video: Option<String>,
-    /// Dataset directory (for --video).
-    #[arg(long, value_name = "DIR")]
-    data: Option<PathBuf>,
     /// How many documents to return.
     #[arg(short, default_value_t = DEFAULT_K)]
     k: usize,
@@ -81,40 +77,29 @@ struct QueryArgs {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let store = match &args.home {
-        Some(home) => Store::open(home.clone()),
-        None => Store::open_default(),
-    }
-    .context("cannot open the model store")?;
-    let model = store
-        .ensure(&args.embedder)
-        .with_context(|| format!("cannot get embedder `{}`", args.embedder))?;
-    let embedder = BertEmbedder::load(&model.path, args.threads)
-        .with_context(|| format!("cannot load embedder `{}`", model.id))?
-        .with_model_id(model.id.clone());
-    let embedder: Arc<dyn Embedder> = Arc::new(embedder);
+    let home = args.store.home.as_deref();
+    let threads = args
+        .threads
+        .threads
+        .unwrap_or_else(backend::default_threads);
+    let embedder = backend::load_embedder(&args.embedder, home, threads)?;
+    let store = backend::open_store(home).context("cannot open the model store")?;
     let dir = args
         .dir
-        .unwrap_or_else(|| retrieval::default_dir(store.root(), &model.id));
+        .unwrap_or_else(|| retrieval::default_dir(store.root(), embedder.model_id()));
     match args.command {
-        Command::Build { data, force } => {
-            build(&dir, &load_dataset(data.as_deref())?, embedder, force)
-        }
-        Command::Query(query) => run_query(&dir, embedder, query),
+        Command::Build { force } => build(&dir, &args.data, embedder, force),
+        Command::Query(query) => run_query(&dir, embedder, &args.data, query),
     }
-}
-
-fn load_dataset(dir: Option<&Path>) -> anyhow::Result<Dataset> {
-    let dir = dir.map(Path::to_owned).unwrap_or_else(Dataset::default_dir);
-    Dataset::load(&dir).with_context(|| format!("cannot load the dataset in {}", dir.display()))
 }
 
 fn build(
     dir: &Path,
-    dataset: &Dataset,
+    data: &DataArgs,
     embedder: Arc<dyn Embedder>,
     force: bool,
 ) -> anyhow::Result<()> {
+    let dataset = data.load()?;
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{msg:>9} [{bar:30}] {pos}/{len} documents ({elapsed})")?
@@ -128,11 +113,10 @@ fn build(
         truncated[p.database as usize] = p.truncated;
     };
     let (databases, built) = if force {
-        let databases = RetrievalDatabases::build(dataset, embedder, &mut progress)?;
-        databases.save(dir)?;
+        let databases = RetrievalDatabases::build_and_save(dir, &dataset, embedder, &mut progress)?;
         (databases, true)
     } else {
-        RetrievalDatabases::open_or_build(dir, dataset, embedder, &mut progress)?
+        RetrievalDatabases::open_or_build(dir, &dataset, embedder, &mut progress)?
     };
     bar.finish_and_clear();
     for (database, count) in [Database::GoalStep, Database::Spatial]
@@ -141,7 +125,8 @@ fn build(
     {
         if count > 0 {
             println!(
-                "note: {count} {} documents exceed the embedder's token limit; only their leading part is embedded",
+                "note: {count} {} documents exceed the embedder's token limit; only their \
+                 leading part is embedded",
                 database.as_str()
             );
         }
@@ -157,25 +142,30 @@ fn build(
     Ok(())
 }
 
-fn run_query(dir: &Path, embedder: Arc<dyn Embedder>, query: QueryArgs) -> anyhow::Result<()> {
+fn run_query(
+    dir: &Path,
+    embedder: Arc<dyn Embedder>,
+    data: &DataArgs,
+    query: QueryArgs,
+) -> anyhow::Result<()> {
     let databases = RetrievalDatabases::load(dir, embedder)?;
     let dataset = match &query.video {
-        Some(_) => Some(load_dataset(query.data.as_deref())?),
+        Some(_) => Some(data.load()?),
         None => None,
     };
-    let video_record = |id: &str| {
-        let dataset = dataset.as_ref().expect("loaded for --video");
-        dataset
-            .record(id)
-            .map(|r| (dataset, r))
-            .with_context(|| format!("no record with video id {id}"))
-    };
+    let dataset = dataset.as_ref();
     match query.db.as_str() {
         "goalstep" => {
-            let actions: Vec<String> = match (&query.text, &query.scene, &query.video) {
-                (Some(text), _, _) => text.split([';', '\n']).map(str::trim).filter(|s| !s.is_empty()).map(String::from).collect(),
-                (_, _, Some(id)) => video_record(id)?.1.action_sequence(),
-                _ => bail!("--scene queries the spatial database; give the goal-step database --text or --video"),
+            let actions: Vec<String> = match (&query.text, &query.video) {
+                (Some(text), _) => parse_action_list(text),
+                (_, Some(id)) => dataset
+                    .and_then(|d| d.record(id))
+                    .with_context(|| format!("no record with video id {id}"))?
+                    .action_sequence(),
+                _ => bail!(
+                    "--scene queries the spatial database; give the goal-step database --text \
+                     or --video"
+                ),
             };
             print_hits(&databases.f_gs(&actions, query.k)?, query.json, |d| {
                 format!(
@@ -190,15 +180,14 @@ fn run_query(dir: &Path, embedder: Arc<dyn Embedder>, query: QueryArgs) -> anyho
         _ => {
             let hits = match (&query.text, &query.scene, &query.video) {
                 (Some(text), _, _) => databases.query_spatial(text, query.k)?,
-                (_, Some(file), _) => databases.f_s(&read_scene(file)?, query.k)?,
+                (_, Some(file), _) => databases.f_s(&read_scene_file(file)?, query.k)?,
                 (_, _, Some(id)) => {
-                    let (dataset, _) = video_record(id)?;
                     let annotation = dataset
-                        .spatial(id)
+                        .and_then(|d| d.spatial(id))
                         .with_context(|| format!("video {id} has no spatial annotation"))?;
                     databases.f_s(&annotation.initial, query.k)?
                 }
-                _ => unreachable!("clap requires one of --text, --scene, --video"),
+                _ => bail!("give --text, --scene or --video"),
             };
             print_hits(&hits, query.json, |d| {
                 format!(
@@ -250,15 +239,4 @@ fn summary<'a>(items: impl Iterator<Item = &'a str>) -> String {
         text.push_str(&format!("; … (+{})", items.len() - SHOWN));
     }
     text
-}
-
-fn read_scene(path: &Path) -> anyhow::Result<SceneGraph> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-    let graph = value.get("initial").cloned().unwrap_or(value);
-    serde_json::from_value(graph).with_context(|| {
-        format!("{}: not a scene graph (expected {{\"nodes\": [...], \"edges\": [...]}} or an annotation with `initial`)", path.display())
-    })
 }

@@ -1,16 +1,12 @@
 //! `retask models list|pull|verify`: a thin shell over [`retask::store`].
 
-use std::path::PathBuf;
-
 use anyhow::{bail, Context};
 use retask::store::{human_bytes, HubModelRequest, PullOptions, SourceKind, Store};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Model store directory. Default: $RETASK_HOME, else $XDG_CACHE_HOME/retask, else
-    /// ~/.cache/retask.
-    #[arg(long, global = true, value_name = "DIR")]
-    home: Option<PathBuf>,
+    #[command(flatten)]
+    store: super::common::StoreArgs,
 
     #[command(subcommand)]
     command: Command,
@@ -71,7 +67,7 @@ fn parse_source(s: &str) -> Result<SourceKind, String> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let store = match args.home {
+    let store = match args.store.home {
         Some(home) => Store::open(home),
         None => Store::open_default(),
     }

@@ -18,6 +18,7 @@
 //!   schemas/<kind>.schema.json     generated from the Rust types
 //! ```
 
+use crate::data::DataError;
 use std::path::{Path, PathBuf};
 
 /// The kinds of dataset file, each with its own JSON Schema.
@@ -76,7 +77,8 @@ impl Layout {
         Layout { root: root.into() }
     }
 
-    /// `data/` at the crate root.
+    /// `data/` of the checkout this binary was built from (it may since have moved or been
+    /// deleted: installed binaries resolve the directory with [`resolve_data_dir`]).
     pub fn default_root() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("data")
     }
@@ -171,4 +173,86 @@ pub fn json_files_in(dir: &Path) -> Result<Vec<PathBuf>, crate::data::DataError>
     }
     files.sort();
     Ok(files)
+}
+
+/// The environment variable naming the dataset directory.
+pub const DATA_DIR_VAR: &str = "RETASK_DATA";
+
+/// The dataset directory to use: `flag` when given, else `$RETASK_DATA`, else the checkout's
+/// `data/` ([`Layout::default_root`]) when it holds a dataset. An error lists what was tried.
+pub fn resolve_data_dir(flag: Option<&Path>) -> Result<PathBuf, DataError> {
+    resolve_data_dir_with(flag, std::env::var_os(DATA_DIR_VAR).map(PathBuf::from))
+}
+
+/// [`resolve_data_dir`] with the variable's value passed in (for tests).
+pub fn resolve_data_dir_with(
+    flag: Option<&Path>,
+    variable: Option<PathBuf>,
+) -> Result<PathBuf, DataError> {
+    let candidates = [
+        (flag.map(Path::to_path_buf), "--data"),
+        (variable, DATA_DIR_VAR),
+        (
+            Some(Layout::default_root()),
+            "the checkout retask was built from",
+        ),
+    ];
+    let mut tried = Vec::new();
+    for (dir, origin) in candidates {
+        let Some(dir) = dir else { continue };
+        let layout = Layout::new(&dir);
+        if layout.records().is_file() || layout.goalstep_source().is_file() {
+            return Ok(dir);
+        }
+        tried.push(format!("{} ({origin})", dir.display()));
+        // An explicit choice that is wrong is an error, not a reason to look elsewhere.
+        if origin != "the checkout retask was built from" {
+            break;
+        }
+    }
+    Err(DataError::Source {
+        path: PathBuf::from(tried.first().map(String::as_str).unwrap_or("data")),
+        problem: format!(
+            "no Goalstep-Spatial dataset found (tried: {}); pass --data DIR or set {DATA_DIR_VAR} \
+             to a directory holding records.jsonl (or, to build one, sources/ego4d-goalstep/) — the \
+             `data/` folder of a retask checkout",
+            tried.join(", ")
+        ),
+    })
+}
+
+#[cfg(test)]
+mod resolve_tests {
+    use super::*;
+
+    #[test]
+    fn the_flag_wins_then_the_variable_then_the_checkout() {
+        let checkout = Layout::default_root();
+        let other = tempfile::tempdir().unwrap();
+        std::fs::write(other.path().join("records.jsonl"), "").unwrap();
+        let flag = other.path();
+        assert_eq!(resolve_data_dir_with(Some(flag), None).unwrap(), flag);
+        assert_eq!(
+            resolve_data_dir_with(None, Some(flag.to_path_buf())).unwrap(),
+            flag
+        );
+        assert_eq!(resolve_data_dir_with(None, None).unwrap(), checkout);
+    }
+
+    #[test]
+    fn a_wrong_explicit_directory_is_an_error_naming_it() {
+        let empty = tempfile::tempdir().unwrap();
+        let err = resolve_data_dir_with(Some(empty.path()), None)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(&empty.path().display().to_string()), "{err}");
+        assert!(
+            err.contains("--data") && err.contains(DATA_DIR_VAR),
+            "{err}"
+        );
+        let err = resolve_data_dir_with(None, Some(empty.path().into()))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("(RETASK_DATA)"), "{err}");
+    }
 }

@@ -40,6 +40,7 @@ pub mod vocabulary;
 pub use dataset::Dataset;
 pub use error::DataError;
 pub use goalstep::{Action, GoalStepRecord, Relevance, Step, SubStep};
+pub use layout::{resolve_data_dir, DATA_DIR_VAR};
 pub use lexicon::{Lexicon, LexiconEntry};
 pub use pairs::EvalPair;
 pub use requirements::{RequiredRole, TaskRequirements};

@@ -388,3 +388,19 @@ impl SpatialAnnotation {
             .collect()
     }
 }
+
+/// Reads a scene graph from a JSON file holding either a graph (`{"nodes": [...], "edges":
+/// [...]}`) or a spatial annotation, whose `initial` graph is taken.
+pub fn read_scene_file(path: &std::path::Path) -> Result<SceneGraph, crate::data::DataError> {
+    let text = crate::data::io::read_text(path)?;
+    let value = crate::data::io::parse_value(path, &text, None)?;
+    let graph = value.get("initial").cloned().unwrap_or(value);
+    serde_json::from_value(graph).map_err(|e| crate::data::DataError::Parse {
+        path: path.to_path_buf(),
+        line: None,
+        message: format!(
+            "not a scene graph ({e}); expected {{\"nodes\": [...], \"edges\": [...]}} or an \
+             annotation with `initial` (see data/schemas/)"
+        ),
+    })
+}

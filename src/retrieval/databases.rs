@@ -189,6 +189,19 @@ impl RetrievalDatabases {
         Ok((built, true))
     }
 
+    /// Embeds the dataset's retrieval documents afresh and saves them into `dir`, replacing
+    /// whatever was there (`retask index build --force`).
+    pub fn build_and_save(
+        dir: &Path,
+        dataset: &Dataset,
+        embedder: Arc<dyn Embedder>,
+        progress: &mut dyn FnMut(BuildProgress),
+    ) -> Result<Self, RetrievalError> {
+        let built = Self::build(dataset, embedder, progress)?;
+        built.save(dir)?;
+        Ok(built)
+    }
+
     /// f_gs(S): the `k` goal-step documents whose text is closest to the action sequence S.
     pub fn f_gs(
         &self,

@@ -120,6 +120,16 @@ pub fn goal_step_text(document: &GoalStepDocument) -> String {
     text
 }
 
+/// An action sequence written on one line or several: actions separated by `;` or new
+/// lines, trimmed, empty ones dropped (`retask index query --db goalstep --text`).
+pub fn parse_action_list(text: &str) -> Vec<String> {
+    text.split([';', '\n'])
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(String::from)
+        .collect()
+}
+
 /// The text of an action sequence S, the query of f_gs: `Steps: <s_0>; <s_1>; ...`.
 pub fn steps_text(actions: &[String]) -> String {
     let trimmed: Vec<&str> = actions.iter().map(|a| a.trim()).collect();

@@ -23,5 +23,6 @@ pub use databases::{
     Retrieved, DEFAULT_K, GOAL_STEP_FILE, SPATIAL_FILE,
 };
 pub use documents::{
-    goal_step_text, scene_graph_text, steps_text, DocumentStep, GoalStepDocument, SpatialDocument,
+    goal_step_text, parse_action_list, scene_graph_text, steps_text, DocumentStep,
+    GoalStepDocument, SpatialDocument,
 };

@@ -122,7 +122,7 @@ fn the_cli_exits_non_zero_and_names_the_problem() {
     value["initial"]["edges"][0]["from"] = Value::from("ghost");
     std::fs::write(&file, value.to_string()).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_retask"))
-        .args(["data", "check", "--dir"])
+        .args(["data", "check", "--data"])
         .arg(&data)
         .output()
         .unwrap();
@@ -134,7 +134,7 @@ fn the_cli_exits_non_zero_and_names_the_problem() {
         "{stderr}"
     );
     let clean = Command::new(env!("CARGO_BIN_EXE_retask"))
-        .args(["data", "check", "--dir"])
+        .args(["data", "check", "--data"])
         .arg(Path::new(&crate::support::data::committed()))
         .output()
         .unwrap();

@@ -71,9 +71,20 @@ fn smollm2_names_a_kitchen_tool() {
             greedy(30),
         ))
         .unwrap();
+    // Whole words only: "pan" inside "panel" or "company" is not an answer.
     let answer = g.text.to_lowercase();
+    let words: Vec<&str> = answer
+        .split(|c: char| !c.is_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .collect();
+    let named = |tool: &str| {
+        let tool: Vec<&str> = tool.split(' ').collect();
+        words.windows(tool.len()).any(|w| w == tool.as_slice())
+    };
     assert!(
-        KITCHEN_TOOLS.iter().any(|t| answer.contains(t)),
+        KITCHEN_TOOLS
+            .iter()
+            .any(|t| named(t) || named(&format!("{t}s"))),
         "answer: {:?}",
         g.text
     );
@@ -322,7 +333,7 @@ fn gemma3_differs_from_candle_transformers_only_by_its_activation() {
 }
 
 #[test]
-fn prefix_reuse_gives_the_same_answer_faster() {
+fn prefix_reuse_skips_the_shared_prompt_and_keeps_the_answer() {
     let mut llm = smollm2();
     llm.clear_prefix_cache();
     let system = Message::system("You are a careful household assistant. ".repeat(8));
@@ -330,11 +341,17 @@ fn prefix_reuse_gives_the_same_answer_faster() {
     let first = llm.generate(&ask("What is a ladle for?")).unwrap();
     assert_eq!(first.stats.reused_prompt_tokens, 0);
     let second = llm.generate(&ask("What is a whisk for?")).unwrap();
-    assert!(
-        second.stats.reused_prompt_tokens > 60,
-        "reused {}",
-        second.stats.reused_prompt_tokens
+    // Everything up to the user's question is shared: the reused tokens are exactly the
+    // common prefix of the two prompts, and only the rest is computed.
+    let tokens = |q: &str| llm.prompt_tokens(&ask(q).prompt).unwrap();
+    let (a, b) = (
+        tokens("What is a ladle for?"),
+        tokens("What is a whisk for?"),
     );
+    let shared = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    assert!(shared > 60, "the prompts share only {shared} tokens");
+    assert_eq!(second.stats.reused_prompt_tokens, shared);
+    assert_eq!(second.stats.prompt_tokens, b.len());
     llm.clear_prefix_cache();
     let fresh = llm.generate(&ask("What is a whisk for?")).unwrap();
     assert_eq!(

@@ -432,8 +432,7 @@ fn unsupported_keywords_are_refused_by_name() {
     assert!(err.to_string().contains("phone-number"), "{err}");
 }
 
-#[derive(Debug, serde::Deserialize, schemars::JsonSchema)]
-#[allow(dead_code)]
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 struct VerbNoun {
     verb: Verb,
     /// At most 10 lowercase letters.
@@ -442,7 +441,7 @@ struct VerbNoun {
     count: u8,
 }
 
-#[derive(Debug, serde::Deserialize, schemars::JsonSchema)]
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 enum Verb {
     Pick,
@@ -452,20 +451,19 @@ enum Verb {
 
 /// Exercises what `schemars` writes for richer Rust types: `$defs` + `$ref`, `Option` (a
 /// type list with null), an enum with data (`oneOf` of tagged objects), a bounded `Vec`.
-#[derive(Debug, serde::Deserialize, schemars::JsonSchema)]
-#[allow(dead_code)]
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 struct Judgement {
     step: VerbNoun,
     #[schemars(regex(pattern = r"^(left|right)$"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
     hand: Option<String>,
     verdict: Verdict,
     #[schemars(length(max = 2))]
     tags: Vec<Verb>,
 }
 
-#[derive(Debug, serde::Deserialize, schemars::JsonSchema)]
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
-#[allow(dead_code)]
 enum Verdict {
     Feasible {
         confidence: u8,
@@ -476,30 +474,71 @@ enum Verdict {
     },
 }
 
+/// `generate_json::<T>` against the document the same request yields untyped: the typed value
+/// must be exactly that document mapped onto `T`, and the schema's rules (patterns, bounds)
+/// must hold on the Rust side too.
+fn typed_matches_untyped<T>(llm: &mut Llm, messages: &[Message], options: GenerateOptions) -> T
+where
+    T: serde::de::DeserializeOwned
+        + serde::Serialize
+        + schemars::JsonSchema
+        + PartialEq
+        + std::fmt::Debug,
+{
+    // Both calls start cold: a reused prefix is computed by other kernels (one row at a time
+    // instead of a prompt batch), whose last-bit differences can flip a sample at T = 1.
+    llm.clear_prefix_cache();
+    let typed: T = json::generate_json(llm, messages, options.clone())
+        .unwrap_or_else(|e| panic!("typed generation failed: {e}"));
+    llm.clear_prefix_cache();
+    let document = json::generate_json_value(llm, messages, &json::schema_of::<T>(), options)
+        .unwrap_or_else(|e| panic!("untyped generation failed: {e}"));
+    assert_eq!(serde_json::to_value(&typed).unwrap(), document);
+    assert_eq!(serde_json::from_value::<T>(document).unwrap(), typed);
+    typed
+}
+
+fn check_verb_noun(value: &VerbNoun) {
+    assert!(
+        (1..=10).contains(&value.noun.len()) && value.noun.bytes().all(|b| b.is_ascii_lowercase()),
+        "noun breaks ^[a-z]{{1,10}}$: {value:?}"
+    );
+}
+
 #[test]
 fn typed_generation_returns_the_rust_value() {
     for id in MODELS {
         let mut llm = model(id);
         for seed in 0..3 {
-            let value: VerbNoun = json::generate_json(
-                &mut *llm,
+            let value: VerbNoun = typed_matches_untyped(
+                &mut llm,
                 &chat("Give the verb, the noun and how many, as JSON: pick up two cups."),
                 options(None, seed, temperature_one()),
-            )
-            .unwrap_or_else(|e| panic!("{id} / seed {seed}: {e}"));
-            eprintln!("{id} / seed {seed}: {value:?}");
+            );
+            check_verb_noun(&value);
         }
         for seed in 0..2 {
-            let value: Judgement = json::generate_json(
-                &mut *llm,
+            let value: Judgement = typed_matches_untyped(
+                &mut llm,
                 &chat("Judge the step 'open the fridge' as JSON: is it feasible in a kitchen?"),
                 GenerateOptions {
                     max_tokens: 128,
                     ..options(None, seed, temperature_one())
                 },
-            )
-            .unwrap_or_else(|e| panic!("{id} / seed {seed}: {e}"));
-            eprintln!("{id} / seed {seed}: {value:?}");
+            );
+            check_verb_noun(&value.step);
+            assert!(value.tags.len() <= 2, "{value:?}");
+            assert!(
+                matches!(value.hand.as_deref(), None | Some("left") | Some("right")),
+                "{value:?}"
+            );
+            if let Verdict::Infeasible { reason } = &value.verdict {
+                assert!(
+                    (1..=16).contains(&reason.len())
+                        && reason.bytes().all(|b| b.is_ascii_lowercase() || b == b' '),
+                    "{value:?}"
+                );
+            }
         }
     }
 }

@@ -5,6 +5,7 @@
 
 mod support;
 
+mod architecture;
 mod data_build;
 mod data_files;
 mod data_malformed;

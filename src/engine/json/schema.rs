@@ -308,7 +308,7 @@ fn node_mut<'a>(
         })
 }
 
-/// Restricts the node at `pointer` to the given values (e.g. the object ids of a scene).
+/// Restricts the node at `pointer` to the given values (e.g. the ids a caller allows).
 pub fn restrict_enum<I, V>(
     schema: &mut Value,
     pointer: &str,
