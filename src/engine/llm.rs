@@ -6,21 +6,22 @@
 //! with its prompt (truncated to that prefix), so a chain of calls with a common system prompt
 //! and context pays for that prefix once.
 //!
-//! Batching: [`Llm::generate_batch`] runs several independent requests in lock-step; each
-//! forward pass carries one new token (or a run of grammar-forced tokens) per live sequence, so
-//! the weights are streamed from memory once per step for all of them.
+//! Batching: [`Llm::session`] opens a [`Session`] (module [`super::batch`]) to which sequences
+//! are added while others run; each step is one forward pass carrying one new token (or a run
+//! of grammar-forced tokens, or a prompt) per live sequence, so the weights are streamed from
+//! memory once per step for all of them. [`Llm::generate_batch`] and
+//! [`Llm::generate_streaming`] are loops over a session.
 
+use super::batch::{Event, Session};
 use super::chat::{ChatTemplate, Message};
-use super::constraint::TokenConstraint;
-use super::error::{EngineError, Result};
+use super::error::Result;
 use super::gguf::GgufFile;
 use super::kv_cache::KvCache;
 use super::models::{self, CausalLm, ModelInfo, SeqInput};
-use super::sampler::{Sampler, SamplingOptions};
-use super::tokenizer::{TextStream, Tokenizer};
+use super::sampler::SamplingOptions;
+use super::tokenizer::Tokenizer;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// What to continue from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,6 +86,8 @@ pub enum StopReason {
     ConstraintComplete,
     /// The context window is full.
     ContextFull,
+    /// The caller cancelled it ([`super::batch::Session::cancel`]).
+    Cancelled,
 }
 
 /// Token counts and timings of one generation.
@@ -141,6 +144,18 @@ pub trait TextGenerator {
     /// Runs independent requests; an implementation may decode them together for throughput.
     fn generate_batch(&mut self, requests: &[GenerateRequest]) -> Result<Vec<Generation>> {
         requests.iter().map(|r| self.generate(r)).collect()
+    }
+    /// Like [`Self::generate`], calling `on_text` with pieces of the output as they are
+    /// decoded (their concatenation is the output text). The default streams the whole text
+    /// once at the end.
+    fn generate_streaming(
+        &mut self,
+        request: &GenerateRequest,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation> {
+        let generation = self.generate(request)?;
+        on_text(&generation.text);
+        Ok(generation)
     }
 }
 
@@ -262,24 +277,56 @@ impl Llm {
         self.prefixes.clear();
     }
 
-    /// Generates for one request, calling `on_text` with each piece of text as it is decoded.
+    /// Generates for one request, calling `on_text` with each piece of text as it is decoded
+    /// (never a piece of a stop string).
     pub fn generate_streaming(
         &mut self,
         request: &GenerateRequest,
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation> {
-        let mut out = self.run(std::slice::from_ref(request), Some(on_text))?;
-        Ok(out.pop().expect("one generation per request"))
+        let mut session = self.session();
+        session.add(request)?;
+        loop {
+            for event in session.step()? {
+                match event {
+                    Event::Text { text, .. } => on_text(&text),
+                    Event::Finished { generation, .. } => return Ok(generation),
+                    Event::Failed { error, .. } => return Err(error),
+                }
+            }
+        }
     }
 
-    /// Runs `requests` together, one batched forward pass per step.
+    /// Runs `requests` together, one batched forward pass per step; the first failure of any
+    /// of them is the result.
     pub fn generate_batch(&mut self, requests: &[GenerateRequest]) -> Result<Vec<Generation>> {
-        self.run(requests, None)
+        let mut session = self.session();
+        let mut ids = Vec::with_capacity(requests.len());
+        for request in requests {
+            ids.push(session.add(request)?);
+        }
+        let mut done: Vec<Option<Generation>> = (0..requests.len()).map(|_| None).collect();
+        while !session.is_empty() {
+            for event in session.step()? {
+                match event {
+                    Event::Text { .. } => {}
+                    Event::Finished { id, generation } => {
+                        let slot = ids.iter().position(|&i| i == id).expect("our sequence");
+                        done[slot] = Some(generation);
+                    }
+                    Event::Failed { error, .. } => return Err(error),
+                }
+            }
+        }
+        Ok(done
+            .into_iter()
+            .map(|g| g.expect("every sequence finished"))
+            .collect())
     }
 
     /// Takes the cache sharing the longest prefix with `tokens` (leaving at least one token to
     /// run, since the last prompt position's logits are needed), or a new one.
-    fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
+    pub(crate) fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
         let best = self
             .prefixes
             .iter()
@@ -296,7 +343,7 @@ impl Llm {
         }
     }
 
-    fn checkin_cache(&mut self, tokens: Vec<u32>, cache: KvCache) {
+    pub(crate) fn checkin_cache(&mut self, tokens: Vec<u32>, cache: KvCache) {
         if self.prefix_capacity == 0 {
             return;
         }
@@ -318,149 +365,17 @@ impl Llm {
         });
     }
 
-    fn run(
-        &mut self,
-        requests: &[GenerateRequest],
-        mut on_text: Option<&mut dyn FnMut(&str)>,
-    ) -> Result<Vec<Generation>> {
-        let vocab = self.model.info().vocab_size;
-        let ctx = self.model.info().context_length;
-        let mut seqs = Vec::with_capacity(requests.len());
-        for request in requests {
-            request
-                .options
-                .sampling
-                .validate()
-                .map_err(EngineError::Options)?;
-            let tokens = self.prompt_tokens(&request.prompt)?;
-            if tokens.is_empty() {
-                return Err(EngineError::Options("the prompt is empty".into()));
-            }
-            if tokens.len() >= ctx {
-                return Err(EngineError::ContextOverflow {
-                    prompt_tokens: tokens.len(),
-                    context_length: ctx,
-                });
-            }
-            let (cache, reused) = self.checkout_cache(&tokens);
-            let constraint = match &request.options.json_schema {
-                Some(schema) => Some(super::json::compile_json_schema(
-                    schema,
-                    &self.tokenizer,
-                    &self.stop_tokens,
-                    vocab,
-                )?),
-                None => None,
-            };
-            seqs.push(Sequence {
-                pending: tokens[reused..].to_vec(),
-                prompt_len: tokens.len(),
-                history: tokens,
-                reused,
-                cache,
-                sampler: Sampler::new(request.options.sampling.clone()),
-                constraint,
-                stream: TextStream::default(),
-                text: String::new(),
-                generated: Vec::new(),
-                forced: 0,
-                prompt_seconds: 0.0,
-                decode_seconds: 0.0,
-                constraint_seconds: 0.0,
-                constraint_us: Vec::new(),
-                stop: None,
-                options: &request.options,
-            });
-        }
+    /// A decode session on this model: sequences can join while others run, and each
+    /// [`super::batch::Session::step`] is one batched forward pass (see [`super::batch`]).
+    pub fn session(&mut self) -> Session<'_> {
+        Session::new(self)
+    }
 
-        let mut logits_row = vec![0f32; vocab];
-        let mut allowed = vec![false; vocab];
-        let mut first_step = true;
-        loop {
-            let live: Vec<usize> = (0..seqs.len())
-                .filter(|&i| seqs[i].stop.is_none())
-                .collect();
-            if live.is_empty() {
-                break;
-            }
-            let started = Instant::now();
-            let logits = {
-                let mut inputs: Vec<SeqInput<'_>> = seqs
-                    .iter_mut()
-                    .filter(|s| s.stop.is_none())
-                    .map(|s| SeqInput {
-                        tokens: &s.pending,
-                        cache: &mut s.cache,
-                    })
-                    .collect();
-                // Run the whole pass on a pool worker: the kernels' parallel loops then start
-                // from inside the pool instead of each paying a cross-thread hand-off and a
-                // futex wake-up from this thread (~200 of them per token).
-                let model = &self.model;
-                rayon::scope(|_| model.forward(&mut inputs))?
-            };
-            let forward_seconds = started.elapsed().as_secs_f64();
-            let logits = logits.to_vec2::<f32>()?;
-            for (row, &i) in live.iter().enumerate() {
-                let seq = &mut seqs[i];
-                if first_step {
-                    seq.prompt_seconds += forward_seconds;
-                } else {
-                    seq.decode_seconds += forward_seconds;
-                }
-                let step_started = Instant::now();
-                logits_row.copy_from_slice(&logits[row][..vocab]);
-                let emitted = seq.step(
-                    &mut logits_row,
-                    &mut allowed,
-                    &self.tokenizer,
-                    &self.stop_tokens,
-                    ctx,
-                )?;
-                if let (Some(cb), false) = (on_text.as_mut(), emitted.is_empty()) {
-                    cb(&emitted);
-                }
-                seq.decode_seconds += step_started.elapsed().as_secs_f64();
-            }
-            first_step = false;
-        }
-
-        let mut out = Vec::with_capacity(seqs.len());
-        let mut finished = Vec::new();
-        for mut seq in seqs {
-            let tail = seq.stream.finish();
-            if !tail.is_empty() {
-                seq.text.push_str(&tail);
-                if let Some(cb) = on_text.as_mut() {
-                    cb(&tail);
-                }
-            }
-            let generated_tokens = seq.generated.len();
-            out.push(Generation {
-                text: seq.text,
-                tokens: seq.generated,
-                stats: GenerationStats {
-                    prompt_tokens: seq.prompt_len,
-                    reused_prompt_tokens: seq.reused,
-                    generated_tokens,
-                    forced_tokens: seq.forced,
-                    prompt_seconds: seq.prompt_seconds,
-                    decode_seconds: seq.decode_seconds,
-                    constraint_seconds: seq.constraint_seconds,
-                    constraint_us_per_token: seq.constraint_us,
-                    stop_reason: seq.stop.expect("every sequence stopped"),
-                },
-            });
-            // The cache holds the keys/values of the tokens fed so far: history minus the
-            // tokens still pending (the last sampled token is never fed).
-            let fed = seq.cache.len();
-            seq.history.truncate(fed);
-            finished.push((seq.history, seq.cache));
-        }
-        for (tokens, cache) in finished {
-            self.checkin_cache(tokens, cache);
-        }
-        Ok(out)
+    /// One forward pass, run on a pool worker: the kernels' parallel loops then start from
+    /// inside the pool instead of each paying a cross-thread hand-off from this thread.
+    pub(crate) fn forward(&self, inputs: &mut [SeqInput<'_>]) -> Result<candle_core::Tensor> {
+        let model = &self.model;
+        rayon::scope(|_| model.forward(inputs))
     }
 }
 
@@ -476,140 +391,13 @@ impl TextGenerator for Llm {
     fn generate_batch(&mut self, requests: &[GenerateRequest]) -> Result<Vec<Generation>> {
         Llm::generate_batch(self, requests)
     }
-}
 
-/// The state of one sequence during generation.
-struct Sequence<'r> {
-    options: &'r GenerateOptions,
-    /// Prompt and generated tokens.
-    history: Vec<u32>,
-    prompt_len: usize,
-    reused: usize,
-    cache: KvCache,
-    /// Tokens to feed in the next forward pass.
-    pending: Vec<u32>,
-    sampler: Sampler,
-    constraint: Option<Box<dyn TokenConstraint>>,
-    stream: TextStream,
-    text: String,
-    generated: Vec<u32>,
-    forced: usize,
-    prompt_seconds: f64,
-    decode_seconds: f64,
-    constraint_seconds: f64,
-    constraint_us: Vec<f32>,
-    stop: Option<StopReason>,
-}
-
-impl Sequence<'_> {
-    /// Consumes the logits of the last fed position: picks the next token (and any tokens the
-    /// grammar forces after it), or decides to stop. Returns the newly decoded text.
-    fn step(
+    fn generate_streaming(
         &mut self,
-        logits: &mut [f32],
-        allowed: &mut [bool],
-        tokenizer: &Tokenizer,
-        stop_tokens: &[u32],
-        ctx: usize,
-    ) -> Result<String> {
-        self.pending.clear();
-        if self.constraint.as_ref().is_some_and(|c| c.is_finished()) {
-            self.stop = Some(StopReason::ConstraintComplete);
-            return Ok(String::new());
-        }
-        if self.generated.len() >= self.options.max_tokens {
-            self.stop = Some(StopReason::MaxTokens);
-            return Ok(String::new());
-        }
-        // Ids the model has but the tokenizer does not (padded output heads) are never valid.
-        for l in logits.iter_mut().skip(tokenizer.vocab_size()) {
-            *l = f32::NEG_INFINITY;
-        }
-        if self.options.ignore_eos {
-            for &t in stop_tokens {
-                logits[t as usize] = f32::NEG_INFINITY;
-            }
-        }
-        self.sampler.penalize(logits, &self.history);
-        let mut token = self.sampler.sample(logits);
-        if let Some(c) = self.constraint.as_mut() {
-            let started = Instant::now();
-            if !c.allows(token) {
-                c.fill_mask(allowed);
-                for (l, &ok) in logits.iter_mut().zip(allowed.iter()) {
-                    if !ok {
-                        *l = f32::NEG_INFINITY;
-                    }
-                }
-                token = self.sampler.sample(logits);
-                if !allowed[token as usize] {
-                    return Err(EngineError::Constraint(super::constraint::ConstraintError(
-                        "the grammar allows no token at this point".into(),
-                    )));
-                }
-            }
-            c.commit(token)?;
-            let us = started.elapsed().as_secs_f64();
-            self.constraint_seconds += us;
-            self.constraint_us.push((us * 1e6) as f32);
-        }
-        if stop_tokens.contains(&token) && !self.options.ignore_eos {
-            self.stop = Some(if self.constraint.is_some() {
-                StopReason::ConstraintComplete
-            } else {
-                StopReason::EndOfTurn
-            });
-            return Ok(String::new());
-        }
-        let mut new_tokens = vec![token];
-        if let Some(c) = self.constraint.as_mut() {
-            if !c.is_finished() {
-                let started = Instant::now();
-                let forced = c.forced_tokens();
-                let room = self
-                    .options
-                    .max_tokens
-                    .saturating_sub(self.generated.len() + 1);
-                for &f in forced.iter().take(room) {
-                    c.commit(f)?;
-                    self.sampler.skip_draw();
-                    new_tokens.push(f);
-                    self.forced += 1;
-                }
-                self.constraint_seconds += started.elapsed().as_secs_f64();
-            }
-        }
-        let mut emitted = String::new();
-        for &t in &new_tokens {
-            self.history.push(t);
-            self.generated.push(t);
-            emitted.push_str(&self.stream.push(&tokenizer.display_bytes(t)));
-        }
-        self.text.push_str(&emitted);
-        if let Some(at) = self
-            .options
-            .stop_strings
-            .iter()
-            .filter_map(|s| self.text.find(s.as_str()))
-            .min()
-        {
-            let cut = self.text.len() - at;
-            self.text.truncate(at);
-            let keep = emitted.len().saturating_sub(cut);
-            emitted.truncate(keep);
-            self.stop = Some(StopReason::StopString);
-            return Ok(emitted);
-        }
-        if self.constraint.as_ref().is_some_and(|c| c.is_finished()) {
-            self.stop = Some(StopReason::ConstraintComplete);
-            return Ok(emitted);
-        }
-        if self.cache.len() + new_tokens.len() >= ctx {
-            self.stop = Some(StopReason::ContextFull);
-            return Ok(emitted);
-        }
-        self.pending = new_tokens;
-        Ok(emitted)
+        request: &GenerateRequest,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation> {
+        Llm::generate_streaming(self, request, on_text)
     }
 }
 

@@ -8,8 +8,10 @@
 //!
 //! Reading order: [`gguf`] (file header) → [`tokenizer`] → [`chat`] → [`models`] (one forward
 //! pass for all architectures, in `models/transformer.rs`) → [`kv_cache`] → [`sampler`] →
-//! [`llm`] (the generation loop, prefix reuse and batched decoding).
+//! [`batch`] (the decode loop: a session of sequences stepped one forward pass at a time) →
+//! [`llm`] (the model with its tokenizer and template, prefix reuse, generation on a session).
 
+pub mod batch;
 pub mod bench;
 pub mod chat;
 pub mod constraint;

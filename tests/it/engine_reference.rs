@@ -87,8 +87,7 @@ fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
     let diff = max_abs_diff(&ours, &theirs(&mut reference, &tokens, 0));
     assert!(diff <= 1e-4, "prefill logits differ by {diff}");
     // Decode steps on top of our cache vs candle-transformers' own.
-    let mut pos = tokens.len();
-    for &t in &[1000u32, 2000, 3000] {
+    for (pos, t) in (tokens.len()..).zip([1000u32, 2000, 3000]) {
         let ours: Vec<f32> = llm
             .model()
             .forward(&mut [SeqInput {
@@ -105,6 +104,5 @@ fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
             diff <= 1e-4,
             "decode logits at position {pos} differ by {diff}"
         );
-        pos += 1;
     }
 }

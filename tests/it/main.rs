@@ -11,6 +11,7 @@ mod data_malformed;
 mod data_pairs;
 mod embed_model;
 mod embed_reference;
+mod engine_batch;
 mod engine_models;
 mod engine_reference;
 mod index_vector;

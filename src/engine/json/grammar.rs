@@ -151,7 +151,9 @@ pub fn shared_factory(
 ) -> Result<Arc<JsonConstraintFactory>, JsonSchemaError> {
     /// Distinct vocabularies kept; a process rarely holds more than a couple of models.
     const CAPACITY: usize = 4;
-    static FACTORIES: OnceLock<Mutex<Vec<(u64, Arc<JsonConstraintFactory>)>>> = OnceLock::new();
+    /// Factories by vocabulary fingerprint.
+    type Factories = Mutex<Vec<(u64, Arc<JsonConstraintFactory>)>>;
+    static FACTORIES: OnceLock<Factories> = OnceLock::new();
     let key = vocabulary_fingerprint(tokenizer, stop_tokens, vocab_size);
     let cache = FACTORIES.get_or_init(|| Mutex::new(Vec::new()));
     if let Some(found) = lock(cache).iter().find(|(k, _)| *k == key) {

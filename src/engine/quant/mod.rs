@@ -127,7 +127,7 @@ impl BlockMatrix {
         cols: usize,
         data: Vec<u8>,
     ) -> Option<BlockMatrix> {
-        if cols % BLOCK != 0 || data.len() != rows * cols / BLOCK * format.block_bytes() {
+        if !cols.is_multiple_of(BLOCK) || data.len() != rows * cols / BLOCK * format.block_bytes() {
             return None;
         }
         Some(BlockMatrix {
@@ -216,8 +216,8 @@ impl BlockMatrix {
                         ),
                     };
                     for half in 0..2 {
-                        for i in 0..16 {
-                            let nib = if half == 0 { qs[i] & 0x0F } else { qs[i] >> 4 };
+                        for (i, &q) in qs.iter().enumerate() {
+                            let nib = if half == 0 { q & 0x0F } else { q >> 4 };
                             let hi = ((qh >> (half * 16 + i)) & 1) as u8;
                             out.push(d * (nib | (hi << 4)) as f32 + offset);
                         }

@@ -32,7 +32,7 @@ pub fn model_path(id: &str) -> PathBuf {
 pub fn llm(id: &str) -> MutexGuard<'static, Llm> {
     // Each model is loaded once and lives for the whole test process.
     static LOADED: OnceLock<Mutex<HashMap<String, &'static Mutex<Llm>>>> = OnceLock::new();
-    let model: &'static Mutex<Llm> = *LOADED
+    let model: &'static Mutex<Llm> = LOADED
         .get_or_init(Default::default)
         .lock()
         .unwrap_or_else(|e| e.into_inner())
