@@ -151,7 +151,7 @@ pub fn shared_factory(
 ) -> Result<Arc<JsonConstraintFactory>, JsonSchemaError> {
     /// Distinct vocabularies kept; a process rarely holds more than a couple of models.
     const CAPACITY: usize = 4;
-    /// Compiled factories by vocabulary fingerprint.
+    /// Factories by vocabulary fingerprint.
     type Factories = Mutex<Vec<(u64, Arc<JsonConstraintFactory>)>>;
     static FACTORIES: OnceLock<Factories> = OnceLock::new();
     let key = vocabulary_fingerprint(tokenizer, stop_tokens, vocab_size);
