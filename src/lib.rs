@@ -10,6 +10,8 @@
 //! - [`index`]: vector stores over `usearch`: build, save/load, top-k. Also domain-free.
 //! - [`retrieval`]: the paper's goal-step and spatial databases (f_gs, f_s) over [`index`].
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
+//! - [`remote`]: OpenAI-compatible HTTP backends (`openai:NAME`) behind the same traits.
+//! - [`serve`]: the engine behind an OpenAI-compatible HTTP server (`retask serve`).
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
@@ -17,6 +19,8 @@
 pub mod data;
 pub mod engine;
 pub mod index;
+pub mod remote;
 pub mod retrieval;
+pub mod serve;
 pub mod store;
 pub mod transfer;

@@ -26,6 +26,8 @@ enum Command {
     Data(cli::data::Args),
     /// Build and query the goal-step and spatial vector databases.
     Index(cli::index::Args),
+    /// Serve the local model and embedder over an OpenAI-compatible HTTP API.
+    Serve(cli::serve::Args),
 }
 
 fn main() -> ExitCode {
@@ -36,6 +38,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => cli::bench::run(args),
         Command::Data(args) => cli::data::run(args),
         Command::Index(args) => cli::index::run(args),
+        Command::Serve(args) => cli::serve::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -54,6 +54,10 @@ pub enum EngineError {
     JsonSchema(#[from] super::json::JsonSchemaError),
     #[error("tensor computation failed: {0}")]
     Candle(#[from] candle_core::Error),
+    /// A [`super::TextGenerator`] other than this engine (e.g. a remote server) failed; the
+    /// source says how. The engine itself never returns it.
+    #[error(transparent)]
+    Backend(Box<dyn std::error::Error + Send + Sync>),
 }
 
 pub type Result<T, E = EngineError> = std::result::Result<T, E>;

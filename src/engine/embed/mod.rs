@@ -111,4 +111,8 @@ pub enum EmbedError {
     Encode { index: usize, message: String },
     #[error("cannot start {threads} embedding threads: {message}")]
     Threads { threads: usize, message: String },
+    /// An [`Embedder`] other than the local encoder (e.g. a remote server) failed; the source
+    /// says how.
+    #[error(transparent)]
+    Backend(Box<dyn std::error::Error + Send + Sync>),
 }
