@@ -32,6 +32,9 @@ pub struct ChatRequest {
     /// Not in OpenAI's API; vLLM takes it.
     #[serde(default)]
     pub repetition_penalty: Option<f32>,
+    /// Not in OpenAI's API; vLLM and llama.cpp take it (benchmarks that need a fixed length).
+    #[serde(default)]
+    pub ignore_eos: bool,
     #[serde(default)]
     pub seed: Option<i64>,
     #[serde(default)]
@@ -262,7 +265,7 @@ impl ChatRequest {
             },
             stop_strings,
             json_schema: self.json_schema()?,
-            ignore_eos: false,
+            ignore_eos: self.ignore_eos,
         })
     }
 

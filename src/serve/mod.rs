@@ -26,7 +26,7 @@ pub mod routes;
 pub mod scheduler;
 
 pub use error::{ApiError, ServeError};
-pub use scheduler::{Scheduler, SchedulerLimits};
+pub use scheduler::{Scheduler, SchedulerLimits, SchedulerStats};
 
 use crate::engine::embed::{BertEmbedder, Embedder};
 use crate::engine::Llm;

@@ -99,13 +99,18 @@ pub async fn models(State(app): State<AppRef>) -> Json<ModelList> {
 
 /// Liveness and load: how many requests are waiting and decoding (0 and 0 when idle).
 pub async fn health(State(app): State<AppRef>) -> Json<Value> {
-    let (queued, running) = app.chat.as_ref().map_or((0, 0), |c| c.load());
-    Json(serde_json::json!({
-        "status": if app.draining.load(Ordering::Relaxed) { "draining" } else { "ok" },
-        "queued": queued,
-        "running": running,
-        "embedding_requests": app.embeddings_in_flight.load(Ordering::SeqCst),
-    }))
+    let mut health = match app.chat.as_ref() {
+        Some(chat) => serde_json::to_value(chat.stats()).expect("counters serialize"),
+        None => serde_json::json!({"queued": 0, "running": 0}),
+    };
+    health["status"] = if app.draining.load(Ordering::Relaxed) {
+        "draining"
+    } else {
+        "ok"
+    }
+    .into();
+    health["embedding_requests"] = app.embeddings_in_flight.load(Ordering::SeqCst).into();
+    Json(health)
 }
 
 pub async fn not_found(request: Request) -> ApiError {

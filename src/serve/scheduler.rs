@@ -81,6 +81,26 @@ pub struct SchedulerLimits {
 struct Load {
     queued: AtomicUsize,
     running: AtomicUsize,
+    completed: AtomicUsize,
+    failed: AtomicUsize,
+    cancelled: AtomicUsize,
+    batched_steps: AtomicUsize,
+}
+
+/// A snapshot of the scheduler's counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct SchedulerStats {
+    /// Jobs waiting for the model.
+    pub queued: usize,
+    /// Jobs the model holds (decoding, or about to).
+    pub running: usize,
+    pub completed: usize,
+    /// Jobs refused by the model (prompt too long, bad schema) or failed while decoding.
+    pub failed: usize,
+    /// Jobs whose client went away before they finished.
+    pub cancelled: usize,
+    /// Forward passes that carried more than one sequence.
+    pub batched_steps: usize,
 }
 
 /// The model worker and its queue.
@@ -103,7 +123,14 @@ impl Scheduler {
         let worker_load = load.clone();
         let worker = std::thread::Builder::new()
             .name("serve-model".into())
-            .spawn(move || Worker { llm, limits }.run(rx, &worker_load))
+            .spawn(move || {
+                Worker {
+                    llm,
+                    limits,
+                    load: worker_load,
+                }
+                .run(rx)
+            })
             .expect("spawn the model worker thread");
         Scheduler {
             model_id,
@@ -155,12 +182,16 @@ impl Scheduler {
         })
     }
 
-    /// Jobs waiting, and jobs the model is decoding.
-    pub fn load(&self) -> (usize, usize) {
-        (
-            self.load.queued.load(Ordering::SeqCst),
-            self.load.running.load(Ordering::SeqCst),
-        )
+    pub fn stats(&self) -> SchedulerStats {
+        let get = |c: &AtomicUsize| c.load(Ordering::SeqCst);
+        SchedulerStats {
+            queued: get(&self.load.queued),
+            running: get(&self.load.running),
+            completed: get(&self.load.completed),
+            failed: get(&self.load.failed),
+            cancelled: get(&self.load.cancelled),
+            batched_steps: get(&self.load.batched_steps),
+        }
     }
 
     /// Takes no new jobs, lets the worker finish the queued ones, and waits for it.
@@ -185,10 +216,12 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 struct Worker {
     llm: Llm,
     limits: SchedulerLimits,
+    load: Arc<Load>,
 }
 
 impl Worker {
-    fn run(mut self, jobs: mpsc::Receiver<Job>, load: &Load) {
+    fn run(mut self, jobs: mpsc::Receiver<Job>) {
+        let load = self.load.clone();
         while let Ok(first) = jobs.recv() {
             let mut batch = vec![first];
             while batch.len() < self.limits.max_sequences {
@@ -213,12 +246,13 @@ impl Worker {
     /// Checks a job before it joins a batch, so that one bad request cannot fail the others.
     fn admit(&self, job: &Job) -> bool {
         if job.is_cancelled() {
+            self.load.cancelled.fetch_add(1, Ordering::SeqCst);
             return false;
         }
         let tokens = match self.llm.prompt_tokens(&job.request.prompt) {
             Ok(tokens) => tokens.len(),
             Err(e) => {
-                job.send(JobEvent::Failed(request_error(e)));
+                self.fail(job, request_error(e));
                 return false;
             }
         };
@@ -227,7 +261,8 @@ impl Worker {
             .max_prompt_tokens
             .min(self.llm.info().context_length.saturating_sub(1));
         if tokens == 0 || tokens > limit {
-            job.send(JobEvent::Failed(
+            self.fail(
+                job,
                 ApiError::invalid(
                     format!(
                         "the prompt has {tokens} tokens; this server takes 1 to {limit} \
@@ -237,7 +272,7 @@ impl Worker {
                     Some("messages"),
                 )
                 .with_code("context_length_exceeded"),
-            ));
+            );
             return false;
         }
         if let Some(schema) = &job.request.options.json_schema {
@@ -248,7 +283,7 @@ impl Worker {
                 self.llm.stop_tokens(),
                 info.vocab_size,
             ) {
-                job.send(JobEvent::Failed(request_error(e)));
+                self.fail(job, request_error(e));
                 return false;
             }
         }
@@ -258,30 +293,46 @@ impl Worker {
         true
     }
 
+    fn fail(&self, job: &Job, error: ApiError) {
+        self.load.failed.fetch_add(1, Ordering::SeqCst);
+        job.send(JobEvent::Failed(error));
+    }
+
+    fn finish(&self, job: &Job, stats: GenerationStats) {
+        let counter = if job.is_cancelled() {
+            &self.load.cancelled
+        } else {
+            &self.load.completed
+        };
+        counter.fetch_add(1, Ordering::SeqCst);
+        job.send(JobEvent::Finished(stats));
+    }
+
     fn run_alone(&mut self, job: &Job) {
         let result = self.llm.generate_streaming(&job.request, &mut |text| {
             job.send(JobEvent::Text(text.to_owned()))
         });
-        job.send(match result {
-            Ok(generation) => JobEvent::Finished(generation.stats),
-            Err(e) => JobEvent::Failed(ApiError::internal(e.to_string())),
-        });
+        match result {
+            Ok(generation) => self.finish(job, generation.stats),
+            Err(e) => self.fail(job, ApiError::internal(e.to_string())),
+        }
     }
 
     fn run_together(&mut self, jobs: &[Job]) {
         let requests: Vec<GenerateRequest> = jobs.iter().map(|j| j.request.clone()).collect();
+        self.load.batched_steps.fetch_add(1, Ordering::SeqCst);
         match self.llm.generate_batch(&requests) {
             Ok(generations) => {
                 for (job, generation) in jobs.iter().zip(generations) {
                     if !generation.text.is_empty() {
                         job.send(JobEvent::Text(generation.text));
                     }
-                    job.send(JobEvent::Finished(generation.stats));
+                    self.finish(job, generation.stats);
                 }
             }
             Err(e) => {
                 for job in jobs {
-                    job.send(JobEvent::Failed(ApiError::internal(e.to_string())));
+                    self.fail(job, ApiError::internal(e.to_string()));
                 }
             }
         }

@@ -3,5 +3,6 @@
 
 pub mod data;
 pub mod embed;
+pub mod http;
 pub mod models;
 pub mod store;
