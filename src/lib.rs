@@ -12,6 +12,8 @@
 //! - [`retrieval`]: the paper's goal-step and spatial databases (f_gs, f_s) over [`index`].
 //! - [`bench`]: `retask bench`: models × thread counts in child processes, beside llama.cpp.
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
+//! - [`remote`]: OpenAI-compatible HTTP backends (`openai:NAME`) behind the same traits.
+//! - [`serve`]: the engine behind an OpenAI-compatible HTTP server (`retask serve`).
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
@@ -21,6 +23,8 @@ pub mod bench;
 pub mod data;
 pub mod engine;
 pub mod index;
+pub mod remote;
 pub mod retrieval;
+pub mod serve;
 pub mod store;
 pub mod transfer;
