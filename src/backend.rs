@@ -4,11 +4,15 @@
 //! A model spec is a manifest id (`smollm2-135m-instruct`, pulled into the store when missing)
 //! or a path to a local `.gguf` file (an embedder: a directory with `model.safetensors`,
 //! `tokenizer.json` and `config.json`). Commands that only need text generation take the
-//! result as a [`TextGenerator`], so other backends plug in behind the same spec.
+//! result as a [`TextGenerator`], so other backends plug in behind the same spec: a spec
+//! `openai:NAME` is model NAME on an OpenAI-compatible server ([`crate::remote`]), at
+//! [`ModelSpec::base_url`], else `$OPENAI_BASE_URL`, else OpenAI's API, with the key from
+//! `$OPENAI_API_KEY`.
 
 use crate::engine::embed::{BertEmbedder, EmbedError, Embedder};
 use crate::engine::llm::LoadOptions;
 use crate::engine::{EngineError, Llm, TextGenerator};
+use crate::remote::{remote_model_name, OpenAiChat, OpenAiEmbedder, RemoteConfig, RemoteError};
 use crate::store::{ModelKind, Store, StoreError};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,6 +28,12 @@ pub struct ModelSpec {
     pub tokenizer: Option<PathBuf>,
     /// CPU threads for the kernels; `None` is every core.
     pub threads: Option<usize>,
+    /// The API root of the server an `openai:NAME` model runs on; `None` is
+    /// `$OPENAI_BASE_URL`, else OpenAI's. Ignored for local models.
+    pub base_url: Option<String>,
+    /// Requests in flight at once on a server (`openai:NAME` models only); `None` is the
+    /// client's default.
+    pub parallel: Option<usize>,
 }
 
 impl ModelSpec {
@@ -39,7 +49,23 @@ impl ModelSpec {
             home: None,
             tokenizer: None,
             threads: None,
+            base_url: None,
+            parallel: None,
         }
+    }
+
+    /// Is this a model on an OpenAI-compatible server (`openai:NAME`)?
+    pub fn is_remote(&self) -> bool {
+        remote_model_name(&self.model).is_some()
+    }
+
+    /// The server connection an `openai:NAME` spec uses.
+    pub fn remote_config(&self) -> RemoteConfig {
+        let mut config = RemoteConfig::from_env(self.base_url.as_deref());
+        if let Some(parallel) = self.parallel {
+            config.parallel = parallel;
+        }
+        config
     }
 
     /// The thread count this spec runs with.
@@ -65,6 +91,14 @@ pub enum BackendError {
         #[source]
         source: EmbedError,
     },
+    #[error("cannot use remote model `{model}`: {source}")]
+    Remote {
+        model: String,
+        #[source]
+        source: Box<RemoteError>,
+    },
+    #[error("`{model}` is a model on a server; {what} runs local models only (a manifest id or a .gguf file)")]
+    RemoteNotSupported { model: String, what: &'static str },
     #[error("`{model}` is {actual}, not {expected}; `retask models list` shows each model's kind")]
     WrongKind {
         model: String,
@@ -96,7 +130,14 @@ fn kind_name(kind: ModelKind) -> &'static str {
 }
 
 /// Sizes the thread pools, resolves the model (pulling a missing manifest model) and loads it.
+/// Fails for an `openai:NAME` spec: the caller needs the local runtime.
 pub fn load_llm(spec: &ModelSpec) -> Result<Llm, BackendError> {
+    if spec.is_remote() {
+        return Err(BackendError::RemoteNotSupported {
+            model: spec.model.clone(),
+            what: "this command",
+        });
+    }
     crate::engine::configure_threads(spec.thread_count());
     let store = open_store(spec.home.as_deref())?;
     let resolved = store.ensure(&spec.model)?;
@@ -117,18 +158,54 @@ pub fn load_llm(spec: &ModelSpec) -> Result<Llm, BackendError> {
     })
 }
 
-/// The text generator a spec names (today always a local model; see [`load_llm`]).
+/// The text generator a spec names: a client of an OpenAI-compatible server for
+/// `openai:NAME`, else a local model (see [`load_llm`]).
 pub fn load_generator(spec: &ModelSpec) -> Result<Box<dyn TextGenerator>, BackendError> {
+    if let Some(name) = remote_model_name(&spec.model) {
+        let remote = |source| BackendError::Remote {
+            model: spec.model.clone(),
+            source: Box::new(source),
+        };
+        return Ok(Box::new(
+            OpenAiChat::new(name, spec.remote_config()).map_err(remote)?,
+        ));
+    }
     Ok(Box::new(load_llm(spec)?))
 }
 
 /// Resolves (pulling when missing) and loads a sentence embedder named by a manifest id or a
-/// directory, on `threads` threads.
+/// directory, on `threads` threads; `openai:NAME` is model NAME behind `POST /embeddings` on
+/// the server `$OPENAI_BASE_URL` names (else OpenAI's).
 pub fn load_embedder(
     model: &str,
     home: Option<&Path>,
     threads: usize,
 ) -> Result<Arc<dyn Embedder>, BackendError> {
+    if let Some(name) = remote_model_name(model) {
+        let embedder =
+            OpenAiEmbedder::new(name, RemoteConfig::from_env(None)).map_err(|source| {
+                BackendError::Remote {
+                    model: model.to_owned(),
+                    source: Box::new(source),
+                }
+            })?;
+        return Ok(Arc::new(embedder));
+    }
+    Ok(Arc::new(load_local_embedder(model, home, threads)?))
+}
+
+/// [`load_embedder`] for the local runtime only.
+pub fn load_local_embedder(
+    model: &str,
+    home: Option<&Path>,
+    threads: usize,
+) -> Result<BertEmbedder, BackendError> {
+    if remote_model_name(model).is_some() {
+        return Err(BackendError::RemoteNotSupported {
+            model: model.to_owned(),
+            what: "this command",
+        });
+    }
     let store = open_store(home)?;
     let resolved = store.ensure(model)?;
     if resolved.kind != ModelKind::Embedder {
@@ -144,5 +221,5 @@ pub fn load_embedder(
             source,
         })?
         .with_model_id(resolved.id);
-    Ok(Arc::new(embedder))
+    Ok(embedder)
 }

@@ -25,8 +25,9 @@ pub struct ThreadArgs {
 /// Selects a language model (and the store it lives in).
 #[derive(clap::Args, Debug, Clone)]
 pub struct ModelArgs {
-    /// Model id from the manifest (`retask models list`) or a path to a local .gguf file.
-    /// A manifest model that is not installed yet is pulled first.
+    /// Model id from the manifest (`retask models list`), a path to a local .gguf file, or
+    /// `openai:NAME` for model NAME on an OpenAI-compatible server (see --base-url). A
+    /// manifest model that is not installed yet is pulled first.
     #[arg(long, short, default_value = retask::store::DEFAULT_LLM, value_name = "ID|FILE")]
     pub model: String,
     /// A tokenizer.json to encode with instead of the vocabulary in the GGUF file.
@@ -36,6 +37,18 @@ pub struct ModelArgs {
     pub store: StoreArgs,
     #[command(flatten)]
     pub threads: ThreadArgs,
+    /// API root of the OpenAI-compatible server an `openai:NAME` model runs on (the key comes
+    /// from $OPENAI_API_KEY and is never printed).
+    #[arg(
+        long,
+        env = "OPENAI_BASE_URL",
+        value_name = "URL",
+        default_value = retask::remote::DEFAULT_BASE_URL
+    )]
+    pub base_url: String,
+    /// Requests in flight at once on the server of an `openai:NAME` model.
+    #[arg(long, value_name = "N")]
+    pub parallel: Option<usize>,
 }
 
 impl ModelArgs {
@@ -45,6 +58,8 @@ impl ModelArgs {
             home: self.store.home.clone(),
             tokenizer: self.tokenizer.clone(),
             threads: self.threads.threads,
+            base_url: Some(self.base_url.clone()),
+            parallel: self.parallel,
         }
     }
 }

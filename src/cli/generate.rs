@@ -1,4 +1,4 @@
-//! `retask generate`: chat with (or complete text from) a local model, streaming to stdout.
+//! `retask generate`: chat with (or complete text from) a model, streaming to stdout.
 
 use super::common::{read_json_schema, ModelArgs};
 use retask::engine::{GenerateOptions, GenerateRequest, Message, Prompt, SamplingOptions};
@@ -51,9 +51,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Refuse an unsupported schema before spending time on loading the model.
         retask::engine::json::check_supported(schema)?;
     }
-    let mut llm = retask::backend::load_llm(&args.model.spec())?;
+    let mut llm = retask::backend::load_generator(&args.model.spec())?;
     if std::env::var_os("RETASK_VERBOSE").is_some() {
-        eprintln!("[{}] {}", llm.info().name, retask::engine::simd_report());
+        eprintln!("[{}] {}", llm.model_id(), retask::engine::simd_report());
     }
     let prompt = if args.raw {
         Prompt::Raw(args.prompt.clone())
@@ -99,7 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let s = &generation.stats;
     eprintln!(
         "[{}] prompt: {} tokens ({} reused) at {:.1} tok/s | decode: {} tokens at {:.1} tok/s | stop: {:?}",
-        llm.info().name,
+        llm.model_id(),
         s.prompt_tokens,
         s.reused_prompt_tokens,
         s.prompt_tps(),

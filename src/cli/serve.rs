@@ -1,10 +1,9 @@
 //! `retask serve`: an OpenAI-compatible HTTP server over a local model and embedder.
 
-use super::common::{default_threads, load_llm, open_store, ModelArgs};
+use super::common::ModelArgs;
 use anyhow::Context;
-use retask::engine::embed::BertEmbedder;
+use retask::backend::{load_llm, load_local_embedder};
 use retask::serve::{AppState, Limits};
-use retask::store::ModelKind;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -38,42 +37,35 @@ pub struct Args {
     /// Largest request body in bytes.
     #[arg(long, default_value_t = Limits::default().max_body_bytes)]
     pub max_body_bytes: usize,
-    /// Requests decoded together.
+    /// Requests decoded together (the server's slots).
     #[arg(long, default_value_t = Limits::default().max_sequences)]
-    pub parallel: usize,
+    pub slots: usize,
     /// Requests waiting beyond those decoding; more get 429.
     #[arg(long, default_value_t = Limits::default().max_queued)]
     pub max_queued: usize,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let spec = args.model.spec();
     let llm = if args.no_model {
         None
     } else {
-        Some(load_llm(&args.model)?)
+        Some(load_llm(&spec)?)
     };
     let embedder = if args.no_embedder {
         None
     } else {
-        let store = open_store(args.model.home.as_ref())?;
-        let model = store
-            .ensure(&args.embedder)
-            .with_context(|| format!("cannot get embedder `{}`", args.embedder))?;
-        if model.kind != ModelKind::Embedder {
-            anyhow::bail!("`{}` is a language model, not an embedder", args.embedder);
-        }
-        let threads = args.model.threads.unwrap_or_else(default_threads);
-        Some(
-            BertEmbedder::load(&model.path, threads)
-                .with_context(|| format!("cannot load embedder `{}`", model.id))?
-                .with_model_id(model.id.clone()),
-        )
+        Some(load_local_embedder(
+            &args.embedder,
+            spec.home.as_deref(),
+            spec.thread_count(),
+        )?)
     };
     let limits = Limits {
         max_body_bytes: args.max_body_bytes,
         max_prompt_tokens: args.max_prompt_tokens,
         max_tokens: args.max_tokens,
-        max_sequences: args.parallel,
+        max_sequences: args.slots,
         max_queued: args.max_queued,
         ..Limits::default()
     };

@@ -306,6 +306,9 @@ pub fn finish_reason(stop: StopReason) -> &'static str {
     match stop {
         StopReason::MaxTokens | StopReason::ContextFull => "length",
         StopReason::EndOfTurn | StopReason::StopString | StopReason::ConstraintComplete => "stop",
+        // Only a client that went away cancels; OpenAI has no reason for that, and nobody
+        // reads it, so it is reported as an ordinary stop.
+        StopReason::Cancelled => "stop",
     }
 }
 

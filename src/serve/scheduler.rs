@@ -4,18 +4,15 @@
 //! The HTTP side sees only [`Scheduler::submit`] (a request in, a [`JobHandle`] out) and
 //! [`JobEvent`]s; how the worker decodes is this file's business alone.
 //!
-//! How it decodes now: the jobs waiting when the worker becomes free (up to
-//! `max_sequences`) are admitted together (prompt tokenized and bounded, schema compiled, the
-//! client told `Started`) and run as one batch through [`Llm::generate_batch`], one batched
-//! forward pass per step; a lone job runs through [`Llm::generate_streaming`] and streams
-//! token by token. A job whose client went away before its batch started is dropped; one that
-//! goes away during its batch is decoded to its end (bounded by `max_tokens`) and its output
-//! discarded, since `Llm` cannot stop one sequence of a running batch.
-//! TODO(engine batch sessions): move to the engine's steppable session (sequences join a
-//! running batch, are stepped one forward pass at a time and cancelled at once) when it is
-//! on main; only this file changes.
+//! How it decodes: one [`crate::engine::batch::Session`] for the server's life. A job joins
+//! it as soon as a slot is free (up to `max_sequences` live sequences; prompt tokenized and
+//! bounded, schema compiled, the client told `Started`), even while others are decoding; each
+//! step is one forward pass over every live sequence and streams each one's text as it comes.
+//! A job whose client went away is cancelled before the next step, which frees its slot and
+//! returns its KV cache to the prefix cache.
 
 use super::error::ApiError;
+use crate::engine::batch::{Event, SeqId, Session};
 use crate::engine::error::EngineError;
 use crate::engine::llm::{GenerateRequest, GenerationStats, Llm, TextGenerator};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -220,123 +217,153 @@ struct Worker {
 }
 
 impl Worker {
+    /// Continuous batching: jobs join the running session whenever a slot is free, every step
+    /// is one forward pass over all live sequences, and a job whose client went away is
+    /// cancelled before the next step. Returns once the queue is closed and drained.
     fn run(mut self, jobs: mpsc::Receiver<Job>) {
         let load = self.load.clone();
-        while let Ok(first) = jobs.recv() {
-            let mut batch = vec![first];
-            while batch.len() < self.limits.max_sequences {
-                match jobs.try_recv() {
-                    Ok(job) => batch.push(job),
-                    Err(_) => break,
-                }
-            }
-            let taken = batch.len();
-            load.running.fetch_add(taken, Ordering::SeqCst);
-            load.queued.fetch_sub(taken, Ordering::SeqCst);
-            let admitted: Vec<Job> = batch.into_iter().filter(|j| self.admit(j)).collect();
-            match admitted.len() {
-                0 => {}
-                1 => self.run_alone(&admitted[0]),
-                _ => self.run_together(&admitted),
-            }
-            load.running.fetch_sub(taken, Ordering::SeqCst);
-        }
-    }
-
-    /// Checks a job before it joins a batch, so that one bad request cannot fail the others.
-    fn admit(&self, job: &Job) -> bool {
-        if job.is_cancelled() {
-            self.load.cancelled.fetch_add(1, Ordering::SeqCst);
-            return false;
-        }
-        let tokens = match self.llm.prompt_tokens(&job.request.prompt) {
-            Ok(tokens) => tokens.len(),
-            Err(e) => {
-                self.fail(job, request_error(e));
-                return false;
-            }
-        };
-        let limit = self
-            .limits
-            .max_prompt_tokens
-            .min(self.llm.info().context_length.saturating_sub(1));
-        if tokens == 0 || tokens > limit {
-            self.fail(
-                job,
-                ApiError::invalid(
-                    format!(
-                        "the prompt has {tokens} tokens; this server takes 1 to {limit} \
-                         (the model's context window is {})",
-                        self.llm.info().context_length
-                    ),
-                    Some("messages"),
-                )
-                .with_code("context_length_exceeded"),
-            );
-            return false;
-        }
-        if let Some(schema) = &job.request.options.json_schema {
-            let info = self.llm.info();
-            if let Err(e) = crate::engine::json::compile_json_schema(
-                schema,
-                self.llm.tokenizer(),
-                self.llm.stop_tokens(),
-                info.vocab_size,
-            ) {
-                self.fail(job, request_error(e));
-                return false;
-            }
-        }
-        job.send(JobEvent::Started {
-            prompt_tokens: tokens,
-        });
-        true
-    }
-
-    fn fail(&self, job: &Job, error: ApiError) {
-        self.load.failed.fetch_add(1, Ordering::SeqCst);
-        job.send(JobEvent::Failed(error));
-    }
-
-    fn finish(&self, job: &Job, stats: GenerationStats) {
-        let counter = if job.is_cancelled() {
-            &self.load.cancelled
-        } else {
-            &self.load.completed
-        };
-        counter.fetch_add(1, Ordering::SeqCst);
-        job.send(JobEvent::Finished(stats));
-    }
-
-    fn run_alone(&mut self, job: &Job) {
-        let result = self.llm.generate_streaming(&job.request, &mut |text| {
-            job.send(JobEvent::Text(text.to_owned()))
-        });
-        match result {
-            Ok(generation) => self.finish(job, generation.stats),
-            Err(e) => self.fail(job, ApiError::internal(e.to_string())),
-        }
-    }
-
-    fn run_together(&mut self, jobs: &[Job]) {
-        let requests: Vec<GenerateRequest> = jobs.iter().map(|j| j.request.clone()).collect();
-        self.load.batched_steps.fetch_add(1, Ordering::SeqCst);
-        match self.llm.generate_batch(&requests) {
-            Ok(generations) => {
-                for (job, generation) in jobs.iter().zip(generations) {
-                    if !generation.text.is_empty() {
-                        job.send(JobEvent::Text(generation.text));
+        let limits = self.limits;
+        let mut session = self.llm.session();
+        let mut live: Vec<(SeqId, Job)> = Vec::new();
+        let mut closed = false;
+        loop {
+            while !closed && live.len() < limits.max_sequences {
+                let job = if live.is_empty() {
+                    match jobs.recv() {
+                        Ok(job) => job,
+                        Err(_) => return,
                     }
-                    self.finish(job, generation.stats);
+                } else {
+                    match jobs.try_recv() {
+                        Ok(job) => job,
+                        Err(mpsc::TryRecvError::Empty) => break,
+                        Err(mpsc::TryRecvError::Disconnected) => {
+                            closed = true;
+                            break;
+                        }
+                    }
+                };
+                load.queued.fetch_sub(1, Ordering::SeqCst);
+                load.running.fetch_add(1, Ordering::SeqCst);
+                match admit(&mut session, &job, &limits) {
+                    Ok(id) => live.push((id, job)),
+                    Err(Refusal::Cancelled) => retire(&load, &load.cancelled),
+                    Err(Refusal::Invalid(error)) => {
+                        job.send(JobEvent::Failed(error));
+                        retire(&load, &load.failed);
+                    }
                 }
             }
-            Err(e) => {
-                for job in jobs {
-                    self.fail(job, ApiError::internal(e.to_string()));
+            live.retain(|(id, job)| {
+                if job.is_cancelled() {
+                    session.cancel(*id);
+                    retire(&load, &load.cancelled);
+                    false
+                } else {
+                    true
+                }
+            });
+            if live.is_empty() {
+                if closed {
+                    return;
+                }
+                continue;
+            }
+            if live.len() > 1 {
+                load.batched_steps.fetch_add(1, Ordering::SeqCst);
+            }
+            let events = match session.step() {
+                Ok(events) => events,
+                Err(e) => {
+                    // The forward pass itself failed: nothing in this batch can go on.
+                    for (id, job) in live.drain(..) {
+                        session.cancel(id);
+                        job.send(JobEvent::Failed(ApiError::internal(e.to_string())));
+                        retire(&load, &load.failed);
+                    }
+                    continue;
+                }
+            };
+            for event in events {
+                match event {
+                    Event::Text { id, text } => {
+                        if let Some((_, job)) = live.iter().find(|(i, _)| *i == id) {
+                            job.send(JobEvent::Text(text));
+                        }
+                    }
+                    Event::Finished { id, generation } => {
+                        if let Some(at) = live.iter().position(|(i, _)| *i == id) {
+                            let (_, job) = live.remove(at);
+                            let counter = if job.is_cancelled() {
+                                &load.cancelled
+                            } else {
+                                &load.completed
+                            };
+                            job.send(JobEvent::Finished(generation.stats));
+                            retire(&load, counter);
+                        }
+                    }
+                    Event::Failed { id, error } => {
+                        if let Some(at) = live.iter().position(|(i, _)| *i == id) {
+                            let (_, job) = live.remove(at);
+                            job.send(JobEvent::Failed(request_error(error)));
+                            retire(&load, &load.failed);
+                        }
+                    }
                 }
             }
         }
     }
+}
+
+/// Why a job did not join the session.
+enum Refusal {
+    /// Its client went away while it waited.
+    Cancelled,
+    /// The request cannot run: its prompt does not fit or its schema does not compile.
+    Invalid(ApiError),
+}
+
+/// Checks a job and adds it to the session, so that one bad request cannot fail the others;
+/// the client is told `Started` with the prompt's size.
+fn admit(session: &mut Session<'_>, job: &Job, limits: &SchedulerLimits) -> Result<SeqId, Refusal> {
+    if job.is_cancelled() {
+        return Err(Refusal::Cancelled);
+    }
+    let llm = session.llm();
+    let tokens = llm
+        .prompt_tokens(&job.request.prompt)
+        .map_err(|e| Refusal::Invalid(request_error(e)))?
+        .len();
+    let context_length = llm.info().context_length;
+    let limit = limits
+        .max_prompt_tokens
+        .min(context_length.saturating_sub(1));
+    if tokens == 0 || tokens > limit {
+        return Err(Refusal::Invalid(
+            ApiError::invalid(
+                format!(
+                    "the prompt has {tokens} tokens; this server takes 1 to {limit} \
+                     (the model's context window is {context_length})"
+                ),
+                Some("messages"),
+            )
+            .with_code("context_length_exceeded"),
+        ));
+    }
+    let id = session
+        .add(&job.request)
+        .map_err(|e| Refusal::Invalid(request_error(e)))?;
+    job.send(JobEvent::Started {
+        prompt_tokens: tokens,
+    });
+    Ok(id)
+}
+
+/// A job leaves the model: it is no longer running, and `outcome` counts it.
+fn retire(load: &Load, outcome: &AtomicUsize) {
+    outcome.fetch_add(1, Ordering::SeqCst);
+    load.running.fetch_sub(1, Ordering::SeqCst);
 }
 
 /// An engine error caused by the request (400) or by the server (500).

@@ -260,7 +260,7 @@ fn a_client_that_disconnects_mid_stream_frees_its_sequence() {
 
 #[test]
 fn two_hundred_requests_from_eight_clients_all_succeed_and_nothing_leaks() {
-    let server = retask_serve(&["--no-embedder", "--parallel", "8"]);
+    let server = retask_serve(&["--no-embedder", "--slots", "8"]);
     let chat = url(&server, "/v1/chat/completions");
     let failures = std::sync::Mutex::new(Vec::new());
     let tokens = std::sync::atomic::AtomicUsize::new(0);
