@@ -9,19 +9,24 @@
 //!   implied tools that exist;
 //! - substitutions: unique ids, every member matches some vocabulary class path;
 //! - spatial annotations: the record exists; the graph has no missing, duplicate or dangling
-//!   ids, no object placed twice, no cycle; node names are vocabulary concepts of the same
+//!   ids, no object placed twice, no cycle; every node has a final state; node names are vocabulary concepts of the same
 //!   category; `action_objects` has one entry per action of S and names only nodes; changes
 //!   point at existing steps, sub-steps and nodes; every evaluation video has a gold file;
 //! - requirements: one per evaluation video; roles use known functional classes; their source
 //!   objects are nodes of the gold graph that exist at the start and are acceptable for the role;
 //! - lexicon: up to date with the annotations;
-//! - pairs: 6 per evaluation video, unique ids, sound target graphs, stored inclusion ratios and
-//!   feasibility equal to the recomputed ones.
+//! - pairs: 6 per evaluation video, unique ids, sound target graphs that follow the kitchen
+//!   rules of [`crate::data::kitchen`] (every fixture of the base kitchen kept; every
+//!   ingredient, product, tool and container placed, none on a floor, door or window; no final
+//!   state, person, pet or generic name), no sampled object that is a source object, the six
+//!   targets of a source distinct, stored inclusion ratios and feasibility equal to the
+//!   recomputed ones.
 
 use crate::data::build::lexicon::{compile_lexicon, Synsets};
 use crate::data::build::silver::validate_vocabulary;
 use crate::data::dataset::Dataset;
 use crate::data::goalstep::GoalStepRecord;
+use crate::data::kitchen;
 use crate::data::layout::{FileKind, Layout};
 use crate::data::lexicon::class_covers;
 use crate::data::pairs::{EvalPair, LEVELS};
@@ -350,6 +355,17 @@ pub fn check_annotation(
         .map(|n| n.id.as_str())
         .collect();
     for (i, node) in annotation.initial.nodes.iter().enumerate() {
+        if node.final_state.is_none() {
+            errors.push(DataError::semantic(
+                path,
+                format!("/initial/nodes/{i}"),
+                format!(
+                    "`{}` has no `final_state`; a source graph records the state each object \
+                     is in at the end of the video",
+                    node.id
+                ),
+            ));
+        }
         match vocabulary.concept(&node.name) {
             None => errors.push(DataError::semantic(
                 path,
@@ -569,6 +585,30 @@ fn check_pairs(dataset: &Dataset) -> Vec<DataError> {
                 .into_iter()
                 .map(|e| e.at_line(line)),
         );
+        match dataset.spatial(&pair.target_base_video) {
+            None => errors.push(err(
+                "/target_base_video",
+                format!("`{}` has no spatial annotation", pair.target_base_video),
+            )),
+            Some(base) => errors.extend(
+                kitchen::target_problems(
+                    &pair.target_scene,
+                    &base.initial,
+                    &pair.added_source_objects,
+                    &dataset.vocabulary,
+                )
+                .into_iter()
+                .map(|p| err(&format!("/target_scene{}", p.pointer), p.problem)),
+            ),
+        }
+        for (j, name) in pair.sampled_objects.iter().enumerate() {
+            if pair.source_objects.contains(name) {
+                errors.push(err(
+                    &format!("/sampled_objects/{j}"),
+                    format!("`{name}` is a source object; only the level adds source objects back"),
+                ));
+            }
+        }
         let recomputed = pair.recomputed_inclusion_ratio();
         if (recomputed - pair.inclusion_ratio).abs() > 1e-9 {
             errors.push(err(
@@ -601,11 +641,31 @@ fn check_pairs(dataset: &Dataset) -> Vec<DataError> {
         }
     }
     for id in &dataset.split.eval {
-        let n = dataset
+        let of_source: Vec<(usize, &EvalPair)> = dataset
             .pairs
             .iter()
-            .filter(|p| &p.source_video == id)
-            .count();
+            .enumerate()
+            .filter(|(_, p)| &p.source_video == id)
+            .collect();
+        for (k, (i, pair)) in of_source.iter().enumerate() {
+            if let Some((_, twin)) = of_source[..k]
+                .iter()
+                .find(|(_, other)| other.target_scene == pair.target_scene)
+            {
+                errors.push(
+                    DataError::semantic(
+                        &path,
+                        "/target_scene",
+                        format!(
+                            "the same target scene as `{}`; the six pairs of a source must differ",
+                            twin.pair_id
+                        ),
+                    )
+                    .at_line(i + 1),
+                );
+            }
+        }
+        let n = of_source.len();
         if n != LEVELS.len() {
             errors.push(DataError::semantic(
                 &path,

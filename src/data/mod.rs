@@ -8,6 +8,8 @@
 //! - [`lexicon`]: the object names of the spatial data with class paths.
 //! - [`substitution`]: functional classes for judging substitutes (never shown to models).
 //! - [`requirements`]: per-evaluation-video task roles.
+//! - [`kitchen`]: what a target kitchen may contain and where its objects may be.
+//! - [`baseline`]: the trivial same-parent rule, the floor the transfer variants must beat.
 //! - [`split`], [`pairs`]: the fixed split and the evaluation pairs.
 //! - [`dataset`]: [`Dataset::load`] over the committed `data/` folder.
 //! - [`layout`], [`io`]: where files live and how they are written.
@@ -19,6 +21,7 @@
 //! Data flows one way: sources + knowledge → `retask data build` → derived files; gold files
 //! and requirements are written by people and only read by the code.
 
+pub mod baseline;
 pub mod build;
 pub mod check;
 pub mod dataset;
@@ -26,6 +29,7 @@ pub mod ego4d;
 pub mod error;
 pub mod goalstep;
 pub mod io;
+pub mod kitchen;
 pub mod layout;
 pub mod lexicon;
 pub mod pairs;

@@ -26,15 +26,19 @@ pub struct EvalPair {
     pub target_base_video: String,
     /// Share of source objects added back, in percent: one of [`LEVELS`].
     pub level: u8,
-    /// The augmented target initial scene graph G_t.
+    /// The augmented target initial scene graph G_t: the base kitchen's fixtures, its other
+    /// objects, the added source objects and the sampled ones, with no final states (see
+    /// [`crate::data::kitchen`] for what a target may contain).
     pub target_scene: SceneGraph,
     /// Canonical names of the source objects: objects of S and of the source graph that exist
     /// before the video (products it makes are left out), sorted.
     pub source_objects: Vec<String>,
-    /// The source objects added back at this level, sorted.
+    /// The source objects added back at this level, sorted: `level` % (rounded) of the portable
+    /// source objects (everything but appliances and furniture, which the base kitchen
+    /// provides, and people or pets).
     pub added_source_objects: Vec<String>,
-    /// Names sampled from the lexicon after adding source objects (30 ingredients, 10 tools,
-    /// 2 furniture items), in sampling order.
+    /// Names sampled from the lexicon (2 furniture items, 30 ingredients, 10 tools), in
+    /// sampling order; never a source object, a generic name, a person or a pet.
     pub sampled_objects: Vec<String>,
     /// Canonical names of the objects the source action sequence mentions that exist before the
     /// video, sorted: the denominator of the inclusion ratio.

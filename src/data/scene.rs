@@ -91,8 +91,12 @@ pub struct ObjectNode {
     pub category: ObjectCategory,
     /// State before the video starts, e.g. "raw", "whole", "off", "clean", "to_be_made".
     pub initial_state: String,
-    /// State at the end of the video, e.g. "fried", "sliced", "on", "dirty", "made".
-    pub final_state: String,
+    /// State at the end of the video, e.g. "fried", "sliced", "on", "dirty", "made". Every node
+    /// of a source annotation (gold or silver) has one; a pair's target scene has none, because
+    /// a target is a space before anything happened in it (the base video's outcome would tell
+    /// a model what happened in another kitchen).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_state: Option<String>,
 }
 
 /// The initial state of a product that does not exist before the video (BDDL's `future`).

@@ -283,6 +283,28 @@ pub fn render_stats(dataset: &Dataset) -> String {
             mean_sd(&pairs.iter().map(|p| p.inclusion_ratio).collect::<Vec<_>>()).0,
             100.0 * feasible as f64 / pairs.len() as f64
         );
+        let floor = crate::data::baseline::floor_figure(dataset);
+        let _ = writeln!(
+            out,
+            "  same-parent rule (keep S, replace each missing object by a target object of the \
+             same class-path parent) fills every role in {:.1} % of feasible pairs ({:.1} % \
+             below level 100)",
+            100.0 * floor.share(),
+            100.0 * floor.share_below_full()
+        );
+        let cells: Vec<String> = floor
+            .per_level
+            .iter()
+            .map(|(level, feasible, filled)| format!("{level}%: {filled}/{feasible}"))
+            .collect();
+        let _ = writeln!(out, "    by level: {}", cells.join(", "));
+        let (need, filled) = floor.needing_substitute;
+        let _ = writeln!(
+            out,
+            "    feasible pairs that need a substitute (a role with none of its source objects \
+             present): {filled}/{need} filled ({:.1} %)",
+            100.0 * floor.share_needing_substitute()
+        );
         let ratios: Vec<f64> = pairs.iter().map(|p| p.inclusion_ratio).collect();
         let ranges = [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0];
         let counts = histogram(&ratios, &ranges);

@@ -44,6 +44,12 @@ pub struct ObjectConcept {
     /// State before any action; defaults by category (see the builder).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_state: Option<String>,
+    /// A collective or unspecific name ("vegetables", "utensils", "seasoning", "meat") that a
+    /// step text may use for several objects at once. Such a name stays in a source graph
+    /// (S mentions it) but is no kind of object a kitchen holds: target scenes never get one
+    /// from their base kitchen or from sampling (see [`crate::data::kitchen`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub generic: bool,
 }
 
 impl ObjectConcept {

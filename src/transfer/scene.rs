@@ -63,7 +63,7 @@ impl From<&SceneGraph> for Scene {
                     name: n.name.clone(),
                     category: Some(n.category),
                     initial_state: Some(n.initial_state.clone()),
-                    final_state: Some(n.final_state.clone()),
+                    final_state: n.final_state.clone(),
                 })
                 .collect(),
             edges: graph.edges.clone(),

@@ -7,8 +7,11 @@ mod support;
 
 mod data_build;
 mod data_files;
+mod data_floor;
 mod data_malformed;
 mod data_pairs;
+mod data_substitutions;
+mod data_targets;
 mod embed_model;
 mod embed_reference;
 mod engine_models;

@@ -35,7 +35,7 @@ fn scene(objects: &[(&str, &str)], placements: &[(&str, &str)]) -> SceneGraph {
                 name: name.to_string(),
                 category: ObjectCategory::Other,
                 initial_state: state.to_string(),
-                final_state: state.to_string(),
+                final_state: Some(state.to_string()),
             })
             .collect(),
         edges: placements

@@ -56,7 +56,7 @@ fn node(id: &str, name: &str, category: ObjectCategory, state: &str) -> ObjectNo
         name: name.into(),
         category,
         initial_state: state.into(),
-        final_state: "used".into(),
+        final_state: Some("used".into()),
     }
 }
 

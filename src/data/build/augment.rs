@@ -1,27 +1,40 @@
-//! The target-scene augmentation of the paper's "Formulation of Space Pairs in Test Data".
+//! The target-scene augmentation of the paper's "Formulation of Space Pairs in Test Data",
+//! under the kitchen rules of [`crate::data::kitchen`].
 //!
 //! For each evaluation video (the source):
 //! 1. the source objects are the objects its action sequence mentions plus every object of its
 //!    initial graph, leaving out the products the activity makes (initial state `to_be_made`),
-//!    which are not objects of a space;
+//!    which are not objects of a space. The **portable** ones (everything but appliances and
+//!    furniture, and never a person or pet) are what the levels add back;
 //! 2. the target starts from the initial graph of another evaluation video (a different
 //!    kitchen: never the source itself nor a video of the same Ego4D video group), drawn once
-//!    per source, with every source object and that video's own products removed by name (objects that were placed in a
-//!    removed one move up to its carrier, or become unplaced);
-//! 3. for each level 0, 20, ..., 100 % that share of the source objects, rounded, is added back,
-//!    taken from one seeded permutation of the source objects (so the sets are nested across
-//!    levels), each placed where it was in the source when that carrier exists in the target;
-//! 4. 30 ingredients, 10 tools and 2 furniture items are sampled from the lexicon: one seeded
-//!    permutation per category and source, each level taking the first names not already in the
-//!    target (so what differs between levels is the added-back share, and inclusion can only
-//!    grow with the level);
-//! 5. the pair stores the inclusion ratio (share of S's objects whose name is in the target)
+//!    per source. Its fixtures (appliances, furniture) all stay: they are the space. Its
+//!    portable objects named like a source object, its own products, people, pets and generic
+//!    names are removed (what was placed in a removed object moves up to its carrier), and
+//!    every final state is dropped;
+//! 3. 2 furniture items (work surfaces and storage only), 30 ingredients and 10 tools are
+//!    sampled from the lexicon: one seeded permutation per category and source, taking the
+//!    first names that are not already in the stripped base, not a source object, not generic
+//!    and not a person or pet. The sample is the same at every level, so what differs between
+//!    levels is the added-back share alone (and inclusion and feasibility can only grow with
+//!    the level);
+//! 4. for each level 0, 20, ..., 100 % that share of the portable source objects, rounded, is
+//!    added back, taken from one seeded permutation (so the sets are nested), each placed where
+//!    it was in the source when that carrier exists in the target. With fewer than 5 portable
+//!    source objects two levels can add the same set; the later one then takes the next names
+//!    of the sampling permutations (rotated by one sample per repeat), so the six targets of a
+//!    source are always distinct;
+//! 5. every ingredient, product, tool and container left without a place, or on the structure,
+//!    is placed by the vocabulary's usual place, else on the first of
+//!    [`crate::data::kitchen::FALLBACK_CARRIERS`] the target has;
+//! 6. the pair stores the inclusion ratio (share of S's objects whose name is in the target)
 //!    and feasibility (every required role has an acceptable object in the target).
 //!
 //! All randomness comes from ChaCha8 generators seeded with SHA-256 of the seed and the source
 //! video id, so the pairs are identical bytes for the same inputs and seed.
 
-use crate::data::lexicon::{class_covers, slug, Lexicon};
+use crate::data::kitchen::{self, FALLBACK_CARRIERS};
+use crate::data::lexicon::{slug, Lexicon};
 use crate::data::pairs::{
     inclusion_ratio, EvalPair, LEVELS, SAMPLED_FURNITURE, SAMPLED_INGREDIENTS, SAMPLED_TOOLS,
 };
@@ -61,6 +74,11 @@ pub enum AugmentError {
     MissingRequirements(String),
     #[error("evaluation video `{0}` has no other kitchen to pair with")]
     NoTarget(String),
+    #[error(
+        "pair `{pair}`: `{object}` has no place: the target has no counter, worktable, table, \
+         shelf, cabinet, pantry or drawer; give the base kitchen's gold graph one"
+    )]
+    NoPlace { pair: String, object: String },
 }
 
 fn rng_for(seed: u64, purpose: &str, video_id: &str) -> ChaCha8Rng {
@@ -75,6 +93,20 @@ pub fn build_pairs(inputs: &AugmentInputs) -> Result<Vec<EvalPair>, AugmentError
         pairs.extend(pairs_for(inputs, source_id)?);
     }
     Ok(pairs)
+}
+
+/// The class path of a name (vocabulary first: it knows every name a graph may use).
+fn class_of<'a>(inputs: &'a AugmentInputs, name: &str) -> &'a str {
+    inputs
+        .vocabulary
+        .concept(name)
+        .map(|c| c.class_path.as_str())
+        .or_else(|| inputs.lexicon.class_path(name))
+        .unwrap_or("")
+}
+
+fn is_generic(inputs: &AugmentInputs, name: &str) -> bool {
+    inputs.vocabulary.concept(name).is_some_and(|c| c.generic)
 }
 
 fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, AugmentError> {
@@ -95,6 +127,19 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
         .map(String::from)
         .collect();
     let pool: BTreeSet<&str> = source.existing_object_names();
+    let portable: Vec<&str> = pool
+        .iter()
+        .copied()
+        .filter(|name| {
+            let category = source
+                .initial
+                .nodes
+                .iter()
+                .find(|n| n.name == *name)
+                .map_or(ObjectCategory::Other, |n| n.category);
+            !kitchen::is_fixture(category) && !kitchen::is_excluded(class_of(inputs, name))
+        })
+        .collect();
 
     let group = inputs.video_groups.get(source_id);
     let targets: Vec<&String> = inputs
@@ -111,22 +156,23 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
         .annotations
         .get(&base_id)
         .ok_or_else(|| AugmentError::MissingAnnotation(base_id.clone()))?;
-    let mut remove = pool.clone();
-    remove.extend(
-        base.initial
-            .nodes
-            .iter()
-            .filter(|n| !n.exists_initially())
-            .map(|n| n.name.as_str()),
-    );
-    let stripped = without_names(&base.initial, &remove);
+    let stripped = without_nodes(&base.initial, |node| {
+        let class = class_of(inputs, &node.name);
+        if kitchen::is_fixture(node.category) {
+            return false; // the space stays as it is
+        }
+        !node.exists_initially()
+            || pool.contains(node.name.as_str())
+            || kitchen::is_excluded(class)
+            || is_generic(inputs, &node.name)
+    });
 
-    let mut pool_order: Vec<&str> = pool.iter().copied().collect();
+    let mut pool_order = portable.clone();
     pool_order.shuffle(&mut rng);
-    let mut sample_orders: Vec<(ObjectCategory, usize, Vec<&str>)> = [
+    let sample_orders: Vec<(usize, Vec<&str>)> = [
+        (ObjectCategory::Furniture, SAMPLED_FURNITURE),
         (ObjectCategory::Ingredient, SAMPLED_INGREDIENTS),
         (ObjectCategory::Tool, SAMPLED_TOOLS),
-        (ObjectCategory::Furniture, SAMPLED_FURNITURE),
     ]
     .into_iter()
     .map(|(category, count)| {
@@ -134,18 +180,58 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
             .lexicon
             .of_category(category)
             .map(|e| e.name.as_str())
+            .filter(|name| {
+                let class = class_of(inputs, name);
+                !pool.contains(name)
+                    && !stripped.has_name(name)
+                    && !is_generic(inputs, name)
+                    && !kitchen::is_excluded(class)
+                    && (category != ObjectCategory::Furniture
+                        || kitchen::may_sample_furniture(class))
+            })
             .collect();
         names.shuffle(&mut rng);
-        (category, count, names)
+        (count, names)
     })
     .collect();
 
     let mut pairs = Vec::with_capacity(LEVELS.len());
+    let mut previous_count = None;
+    let mut repeat = 0;
     for level in LEVELS {
+        let pair_id = EvalPair::id_for(source_id, level);
         let count = (usize::from(level) * pool_order.len() + 50) / 100;
+        repeat = if previous_count == Some(count) {
+            repeat + 1
+        } else {
+            0
+        };
+        previous_count = Some(count);
         let mut added: Vec<&str> = pool_order[..count].to_vec();
+        // One sample per category, rotated by one sample per repeated added set.
+        let sampled: Vec<Vec<&str>> = sample_orders
+            .iter()
+            .map(|(want, order)| {
+                let skip = if order.is_empty() {
+                    0
+                } else {
+                    (repeat * want) % order.len()
+                };
+                order
+                    .iter()
+                    .cycle()
+                    .skip(skip)
+                    .take((*want).min(order.len()))
+                    .copied()
+                    .collect()
+            })
+            .collect();
+
         let mut scene = stripped.clone();
-        // Carriers first, so that what goes in or on them finds them.
+        // Furniture first, then what stands in or on things: carriers before what they carry.
+        for name in &sampled[0] {
+            add_lexicon_object(&mut scene, name, inputs);
+        }
         added.sort_by_key(|name| {
             let rank = source
                 .initial
@@ -158,22 +244,14 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
         for name in &added {
             add_source_object(&mut scene, source, name, inputs);
         }
-        let mut sampled: Vec<String> = Vec::new();
-        let mut sampled_by_category: Vec<Vec<&str>> = Vec::new();
-        for (_, want, order) in &mut sample_orders {
-            let picked: Vec<&str> = order
-                .iter()
-                .copied()
-                .filter(|name| !scene.has_name(name))
-                .take(*want)
-                .collect();
-            sampled.extend(picked.iter().map(|n| n.to_string()));
-            sampled_by_category.push(picked);
-        }
-        // Furniture goes in first so that sampled ingredients and tools can be placed on it.
-        for name in sampled_by_category.iter().rev().flatten() {
+        for name in sampled[1..].iter().flatten() {
             add_lexicon_object(&mut scene, name, inputs);
         }
+        settle(&mut scene, inputs).map_err(|object| AugmentError::NoPlace {
+            pair: pair_id.clone(),
+            object,
+        })?;
+
         let unmet: Vec<String> = requirements
             .unmet_roles(&scene, inputs.lexicon, inputs.substitutions)
             .into_iter()
@@ -182,7 +260,7 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
         let mut added_sorted: Vec<String> = added.iter().map(|n| n.to_string()).collect();
         added_sorted.sort();
         pairs.push(EvalPair {
-            pair_id: EvalPair::id_for(source_id, level),
+            pair_id,
             source_video: source_id.to_string(),
             target_base_video: base_id.clone(),
             level,
@@ -190,7 +268,7 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
             target_scene: scene,
             source_objects: pool.iter().map(|n| n.to_string()).collect(),
             added_source_objects: added_sorted,
-            sampled_objects: sampled,
+            sampled_objects: sampled.iter().flatten().map(|n| n.to_string()).collect(),
             sequence_objects: sequence_objects.clone(),
             feasible: unmet.is_empty(),
             unmet_roles: unmet,
@@ -199,7 +277,7 @@ fn pairs_for(inputs: &AugmentInputs, source_id: &str) -> Result<Vec<EvalPair>, A
     Ok(pairs)
 }
 
-/// Furniture and appliances are added before what they carry.
+/// Containers and tools are added before what they may hold.
 fn carrier_rank(category: ObjectCategory) -> u8 {
     match category {
         ObjectCategory::Furniture => 0,
@@ -209,20 +287,27 @@ fn carrier_rank(category: ObjectCategory) -> u8 {
     }
 }
 
-/// A copy of `graph` without the nodes named in `names`; what was placed in a removed node is
-/// placed in that node's own carrier when it survives, else left unplaced.
-pub fn without_names<'g>(graph: &'g SceneGraph, names: &BTreeSet<&str>) -> SceneGraph {
+/// A copy of `graph` without final states and without the nodes `remove` selects; what was
+/// placed in a removed node is placed in that node's own carrier when it survives, else left
+/// unplaced.
+pub fn without_nodes<'g>(
+    graph: &'g SceneGraph,
+    remove: impl Fn(&ObjectNode) -> bool,
+) -> SceneGraph {
     let removed: BTreeSet<&str> = graph
         .nodes
         .iter()
-        .filter(|n| names.contains(n.name.as_str()))
+        .filter(|n| remove(n))
         .map(|n| n.id.as_str())
         .collect();
     let nodes: Vec<ObjectNode> = graph
         .nodes
         .iter()
         .filter(|n| !removed.contains(n.id.as_str()))
-        .cloned()
+        .map(|n| ObjectNode {
+            final_state: None,
+            ..n.clone()
+        })
         .collect();
     let surviving_carrier = |mut id: &'g str| -> Option<(Relation, String)> {
         // Walk up from a removed carrier to the first surviving one.
@@ -277,52 +362,83 @@ fn id_of<'s>(scene: &'s SceneGraph, name: &str) -> Option<&'s str> {
         .map(|n| n.id.as_str())
 }
 
-/// A surface to put things on when their usual place is missing: the counter, else any
-/// furniture surface.
-fn fallback_surface(scene: &SceneGraph, inputs: &AugmentInputs) -> Option<String> {
-    id_of(scene, "counter").map(String::from).or_else(|| {
-        scene
-            .nodes
-            .iter()
-            .find(|n| {
-                inputs
-                    .lexicon
-                    .class_path(&n.name)
-                    .is_some_and(|p| class_covers("furniture/surface", p))
-            })
-            .map(|n| n.id.clone())
-    })
-}
-
-/// Places node `id` by the vocabulary's usual place of `name`, falling back to a surface.
-fn place_by_vocabulary(scene: &mut SceneGraph, id: &str, name: &str, inputs: &AugmentInputs) {
+/// Where node `id` (named `name`, of `category`) goes when it has no place: the vocabulary's
+/// usual place if the target has it and it may carry the object, else the first fallback
+/// carrier the target has. Fixtures stand on their own (`None`); so do `other` things whose
+/// usual place is the floor when the target lists no floor.
+fn usual_place(
+    scene: &SceneGraph,
+    id: &str,
+    name: &str,
+    category: ObjectCategory,
+    inputs: &AugmentInputs,
+) -> Option<(Relation, String)> {
+    if kitchen::is_fixture(category) {
+        return None;
+    }
     let usual = inputs
         .vocabulary
         .concept(name)
-        .and_then(|c| inputs.vocabulary.place_of(c))
-        .and_then(|place| {
-            id_of(scene, &place.carrier).map(|carrier| (place.relation, carrier.to_string()))
-        });
-    let is_root_kind = matches!(
-        inputs.vocabulary.concept(name).and_then(|c| c.category()),
-        Some(ObjectCategory::Furniture | ObjectCategory::Appliance)
-    );
-    let placement = match usual {
-        Some(p) => Some(p),
-        None if is_root_kind => None,
-        None => fallback_surface(scene, inputs).map(|s| (Relation::On, s)),
-    };
-    if let Some((relation, carrier)) = placement.filter(|(_, c)| c != id) {
+        .and_then(|c| inputs.vocabulary.place_of(c));
+    if let Some(place) = usual {
+        if let Some(carrier) = id_of(scene, &place.carrier).filter(|c| *c != id) {
+            if kitchen::may_carry(class_of(inputs, &place.carrier), category) {
+                return Some((place.relation, carrier.to_string()));
+            }
+        } else if category == ObjectCategory::Other
+            && kitchen::is_structure(class_of(inputs, &place.carrier))
+        {
+            return None;
+        }
+    }
+    FALLBACK_CARRIERS.iter().find_map(|(relation, carrier)| {
+        id_of(scene, carrier)
+            .filter(|c| *c != id)
+            .map(|c| (*relation, c.to_string()))
+    })
+}
+
+fn carrier_name<'s>(scene: &'s SceneGraph, id: &str) -> &'s str {
+    scene.node(id).map_or("", |n| n.name.as_str())
+}
+
+/// Places every ingredient, product, tool and container that has no place or stands on the
+/// structure, in node order; `Err` names an object that cannot be placed anywhere.
+fn settle(scene: &mut SceneGraph, inputs: &AugmentInputs) -> Result<(), String> {
+    for i in 0..scene.nodes.len() {
+        let node = &scene.nodes[i];
+        if !kitchen::must_be_placed(node.category) {
+            continue;
+        }
+        let current = scene
+            .placement_of(&node.id)
+            .map(|e| e.carrier().to_string());
+        let misplaced = match &current {
+            None => true,
+            Some(carrier) => !kitchen::may_carry(
+                class_of(inputs, carrier_name(scene, carrier)),
+                node.category,
+            ),
+        };
+        if !misplaced {
+            continue;
+        }
+        let (id, name, category) = (node.id.clone(), node.name.clone(), node.category);
+        let (relation, carrier) =
+            usual_place(scene, &id, &name, category, inputs).ok_or_else(|| name.clone())?;
+        scene.edges.retain(|e| e.placed() != id);
         scene.edges.push(Edge {
-            from: id.to_string(),
+            from: id,
             relation,
             to: carrier,
         });
     }
+    Ok(())
 }
 
 /// Adds source object `name` to the target: same category and initial state as in the source,
-/// placed where it was there if that carrier exists in the target, else by the vocabulary.
+/// placed where it was there if that carrier exists in the target and may carry it, else
+/// where [`settle`] puts it.
 fn add_source_object(
     scene: &mut SceneGraph,
     source: &SpatialAnnotation,
@@ -341,10 +457,13 @@ fn add_source_object(
         name: name.to_string(),
         category: node.category,
         initial_state: node.initial_state.clone(),
-        final_state: node.initial_state.clone(),
+        final_state: None,
     });
     let source_place = source.initial.placement_of(&node.id).and_then(|edge| {
         let carrier_name = &source.initial.node(edge.carrier())?.name;
+        if !kitchen::may_carry(class_of(inputs, carrier_name), node.category) {
+            return None;
+        }
         let carrier = id_of(scene, carrier_name)?.to_string();
         Some(match edge.relation {
             Relation::Holds => Edge {
@@ -359,10 +478,14 @@ fn add_source_object(
             },
         })
     });
-    match source_place {
-        Some(edge) => scene.edges.push(edge),
-        None => place_by_vocabulary(scene, &id, name, inputs),
-    }
+    let placement = source_place.or_else(|| {
+        usual_place(scene, &id, name, node.category, inputs).map(|(relation, to)| Edge {
+            from: id.clone(),
+            relation,
+            to,
+        })
+    });
+    scene.edges.extend(placement);
 }
 
 /// Adds a lexicon object (a sampled one) in its usual initial state and place.
@@ -380,8 +503,14 @@ fn add_lexicon_object(scene: &mut SceneGraph, name: &str, inputs: &AugmentInputs
         id: id.clone(),
         name: name.to_string(),
         category: entry.category,
-        initial_state: state.clone(),
-        final_state: state,
+        initial_state: state,
+        final_state: None,
     });
-    place_by_vocabulary(scene, &id, name, inputs);
+    if let Some((relation, to)) = usual_place(scene, &id, name, entry.category, inputs) {
+        scene.edges.push(Edge {
+            from: id,
+            relation,
+            to,
+        });
+    }
 }

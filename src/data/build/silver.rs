@@ -35,6 +35,7 @@ use std::path::Path;
 /// Class prefixes of things one puts objects *on* rather than *in* when a text says "to".
 const SURFACES: &[&str] = &[
     "furniture/surface",
+    "furniture/structure/floor",
     "container/vessel/plate",
     "tool/cutting/cutting_board",
     "tool/cookware/griddle",
@@ -42,9 +43,7 @@ const SURFACES: &[&str] = &[
     "tool/baking/cooling_rack",
     "tool/baking/rolling_mat",
     "tool/baking/pizza_peel",
-    "appliance/heat/stove",
-    "appliance/heat/wood_fire",
-    "appliance/heat/grill",
+    "appliance/heat/stovetop",
 ];
 
 /// Verb result states that mean "washed": tools and containers they act on become clean.
@@ -552,7 +551,7 @@ impl<'v> SilverBuilder<'v> {
                 name: self.concept(c).name.clone(),
                 category: self.category(c),
                 initial_state: initial_states[&c].clone(),
-                final_state: states[&c].clone(),
+                final_state: Some(states[&c].clone()),
             })
             .collect();
         let edges = order
