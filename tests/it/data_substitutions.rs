@@ -131,6 +131,8 @@ fn mayonnaise_is_not_a_seasoning_for_soup() {
             "tomato sauce",
             "kimchi",
             "onion",
+            "wasabi",
+            "bonito flakes",
         ],
     );
     let data = Dataset::load_default().unwrap();
@@ -175,6 +177,47 @@ fn pizza_sandwich_and_pancake_are_not_bread() {
 }
 
 #[test]
+fn garlic_is_an_aromatic_and_salt_is_not() {
+    check(
+        "aromatic",
+        &[
+            "garlic",
+            "onion",
+            "leek",
+            "green onion",
+            "ginger",
+            "chili pepper",
+        ],
+        &[
+            "salt",
+            "black pepper",
+            "curry powder",
+            "bonito flakes",
+            "carrot",
+        ],
+    );
+    // the garlic of a potato leek soup: onion will do, salt or a spice will not
+    let data = Dataset::load_default().unwrap();
+    let aromatic = role_of(&data, "d20f6551", "garlic");
+    let target = scene(&data, &["salt", "curry powder", "bonito flakes", "carrot"]);
+    assert_eq!(candidates(&data, aromatic, &target), Vec::<&str>::new());
+    assert_eq!(
+        candidates(&data, aromatic, &scene(&data, &["salt", "onion"])),
+        ["onion"]
+    );
+    // a head of garlic is not the cabbage of a stir fry
+    let stir_fry_vegetables = role_of(&data, "grp-056db3f1", "cabbage");
+    assert_eq!(
+        candidates(
+            &data,
+            stir_fry_vegetables,
+            &scene(&data, &["garlic", "ginger", "chili pepper"])
+        ),
+        Vec::<&str>::new()
+    );
+}
+
+#[test]
 fn porridge_is_not_soup() {
     check("soup_or_stew", &["soup", "stew"], &["porridge", "sauce"]);
 }
@@ -206,6 +249,8 @@ fn soy_sauce_and_berries_are_no_filling() {
             "mayonnaise",
             "strawberries",
             "peanut butter",
+            "garlic",
+            "ginger",
         ],
     );
     check(
@@ -345,7 +390,14 @@ fn ingredients_stand_in_only_for_what_they_do() {
     check(
         "vegetable",
         &["onion", "cabbage", "mushroom"],
-        &["parsley", "herbs", "apple"],
+        &[
+            "parsley",
+            "herbs",
+            "apple",
+            "garlic",
+            "ginger",
+            "chili pepper",
+        ],
     );
     check(
         "fish",

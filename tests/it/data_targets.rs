@@ -2,19 +2,61 @@
 //! graphs as raw JSON (not through the crate's rule code): every target keeps the fixtures of
 //! its base kitchen; every ingredient, product, tool and container is placed, none on a floor,
 //! door or window; no target node has a final state; no person, pet or non-kitchen furniture
-//! reaches a target; the six targets of a source differ. A second group corrupts one pair of a
-//! scratch copy and expects `retask data check` to name the pair, the field and the rule.
+//! reaches a target; the six targets of a source differ. Each rule is checked on the committed
+//! pairs and on pairs the builder derives with two other seeds (so a rule holds for the recipe,
+//! not for one sample). A second group corrupts one pair of a scratch copy and expects
+//! `retask data check` to name the pair, the field and the rule.
 
+use retask::data::build::derive_pairs;
 use retask::data::check::check_dataset;
+use retask::data::io::to_jsonl;
+use retask::data::Dataset;
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+use std::sync::OnceLock;
 
 fn pairs(dir: &Path) -> Vec<Value> {
     std::fs::read_to_string(dir.join("pairs.jsonl"))
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// The committed pairs, then those the builder derives with seeds 1 and 7 (as the JSON the
+/// builder would write), each set with its label; derived once per test process.
+fn pair_sets() -> &'static [(String, Vec<Value>)] {
+    static SETS: OnceLock<Vec<(String, Vec<Value>)>> = OnceLock::new();
+    SETS.get_or_init(|| {
+        let data = Dataset::load_default().unwrap();
+        let mut sets = vec![(
+            "committed".to_string(),
+            pairs(&crate::support::data::committed()),
+        )];
+        for seed in [1, 7] {
+            let text = to_jsonl(&derive_pairs(&data, seed).unwrap());
+            let values = text
+                .lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect();
+            sets.push((format!("seed {seed}"), values));
+        }
+        sets
+    })
+}
+
+/// Every pair of [`pair_sets`], its `pair_id` prefixed with the set's label for messages.
+fn all_pairs() -> Vec<Value> {
+    pair_sets()
+        .iter()
+        .flat_map(|(label, pairs)| {
+            pairs.iter().map(move |pair| {
+                let mut pair = pair.clone();
+                pair["pair_id"] = Value::from(format!("{label}: {}", str_of(&pair, "pair_id")));
+                pair
+            })
+        })
         .collect()
 }
 
@@ -51,7 +93,7 @@ const FIXTURE: [&str; 2] = ["appliance", "furniture"];
 fn no_target_loses_a_fixture_of_its_base_kitchen() {
     let dir = crate::support::data::committed();
     let mut checked = 0;
-    for pair in pairs(&dir) {
+    for pair in all_pairs() {
         let base = gold(&dir, str_of(&pair, "target_base_video"));
         let count = |graph: &Value| {
             let mut counts: BTreeMap<String, usize> = BTreeMap::new();
@@ -78,8 +120,7 @@ fn no_target_loses_a_fixture_of_its_base_kitchen() {
 
 #[test]
 fn every_portable_object_is_placed_and_none_on_a_floor_door_or_window() {
-    let dir = crate::support::data::committed();
-    for pair in pairs(&dir) {
+    for pair in all_pairs() {
         let scene = &pair["target_scene"];
         let by_id: BTreeMap<&str, &Value> =
             nodes(scene).iter().map(|n| (str_of(n, "id"), n)).collect();
@@ -112,7 +153,7 @@ fn every_portable_object_is_placed_and_none_on_a_floor_door_or_window() {
 fn no_target_node_has_a_final_state() {
     let dir = crate::support::data::committed();
     let text = std::fs::read_to_string(dir.join("pairs.jsonl")).unwrap();
-    for pair in pairs(&dir) {
+    for pair in all_pairs() {
         for node in nodes(&pair["target_scene"]) {
             assert!(
                 node.get("final_state").is_none(),
@@ -135,7 +176,6 @@ fn no_target_node_has_a_final_state() {
 
 #[test]
 fn targets_hold_kitchen_things_only() {
-    let dir = crate::support::data::committed();
     let not_kitchen = [
         "baby",
         "dog",
@@ -154,7 +194,7 @@ fn targets_hold_kitchen_things_only() {
         "spices",
         "herbs",
     ];
-    for pair in pairs(&dir) {
+    for pair in all_pairs() {
         let sampled: Vec<&str> = pair["sampled_objects"]
             .as_array()
             .unwrap()
@@ -192,23 +232,24 @@ fn targets_hold_kitchen_things_only() {
 
 #[test]
 fn the_six_targets_of_a_source_are_distinct() {
-    let dir = crate::support::data::committed();
-    let mut by_source: BTreeMap<String, Vec<(String, String)>> = BTreeMap::new();
-    for pair in pairs(&dir) {
-        by_source
-            .entry(str_of(&pair, "source_video").to_string())
-            .or_default()
-            .push((
-                str_of(&pair, "pair_id").to_string(),
-                pair["target_scene"].to_string(),
-            ));
-    }
-    assert_eq!(by_source.len(), 100);
-    for (source, targets) in by_source {
-        assert_eq!(targets.len(), 6, "{source}");
-        for (i, (id, scene)) in targets.iter().enumerate() {
-            for (other, earlier) in &targets[..i] {
-                assert_ne!(scene, earlier, "{id} and {other} have the same target");
+    for (label, pairs) in pair_sets() {
+        let mut by_source: BTreeMap<&str, Vec<(&str, String)>> = BTreeMap::new();
+        for pair in pairs {
+            by_source
+                .entry(str_of(pair, "source_video"))
+                .or_default()
+                .push((str_of(pair, "pair_id"), pair["target_scene"].to_string()));
+        }
+        assert_eq!(by_source.len(), 100, "{label}");
+        for (source, targets) in by_source {
+            assert_eq!(targets.len(), 6, "{label}: {source}");
+            for (i, (id, scene)) in targets.iter().enumerate() {
+                for (other, earlier) in &targets[..i] {
+                    assert_ne!(
+                        scene, earlier,
+                        "{label}: {id} and {other} have the same target"
+                    );
+                }
             }
         }
     }
