@@ -218,6 +218,25 @@ fn garlic_is_an_aromatic_and_salt_is_not() {
 }
 
 #[test]
+fn a_mould_or_a_cup_does_not_divide_dough() {
+    check(
+        "dough_dividing_tool",
+        &["knife", "dough cutter", "dough divider"],
+        &["baking mold", "cup", "rolling pin"],
+    );
+    let data = Dataset::load_default().unwrap();
+    for video in ["2a2ff7db", "6d3939f5"] {
+        let role = role_of(&data, video, "knife");
+        let target = scene(&data, &["baking mold", "cup", "dough cutter"]);
+        assert_eq!(
+            candidates(&data, role, &target),
+            ["dough cutter"],
+            "{video}"
+        );
+    }
+}
+
+#[test]
 fn porridge_is_not_soup() {
     check("soup_or_stew", &["soup", "stew"], &["porridge", "sauce"]);
 }
