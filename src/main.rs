@@ -16,6 +16,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Transfer an action sequence to a target space (the paper's pipeline).
+    Transfer(Box<cli::transfer::Args>),
     /// List, pull and verify models in the local model store.
     Models(cli::models::Args),
     /// Generate text (or a JSON document) with a local GGUF model.
@@ -31,6 +33,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Transfer(args) => cli::transfer::run(*args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),
         Command::Bench(args) => cli::bench::run(args),

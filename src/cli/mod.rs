@@ -7,3 +7,4 @@ pub mod data;
 pub mod generate;
 pub mod index;
 pub mod models;
+pub mod transfer;

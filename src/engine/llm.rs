@@ -142,6 +142,19 @@ pub trait TextGenerator {
     fn generate_batch(&mut self, requests: &[GenerateRequest]) -> Result<Vec<Generation>> {
         requests.iter().map(|r| self.generate(r)).collect()
     }
+    /// The most tokens (prompt plus generated) one sequence may hold, when the backend knows.
+    fn context_length(&self) -> Option<usize> {
+        None
+    }
+    /// How many tokens `prompt` becomes for this model (chat template applied), when the
+    /// backend can tell without running it. Callers use it to refuse a prompt that cannot fit
+    /// before spending time on the calls before it.
+    fn count_prompt_tokens(&self, _prompt: &Prompt) -> Result<Option<usize>> {
+        Ok(None)
+    }
+    /// A hint from a caller that interleaves `conversations` prompts sharing prefixes: keep at
+    /// least that many cached prefixes alive. A no-op for backends without such a cache.
+    fn reserve_prefix_cache(&mut self, _conversations: usize) {}
 }
 
 /// Options for loading a model.
@@ -277,22 +290,61 @@ impl Llm {
         self.run(requests, None)
     }
 
-    /// Takes the cache sharing the longest prefix with `tokens` (leaving at least one token to
-    /// run, since the last prompt position's logits are needed), or a new one.
-    fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
-        let best = self
-            .prefixes
+    /// The cached prefix sharing the most tokens with `tokens`, as (entry, shared tokens),
+    /// leaving at least one token to run since the last prompt position's logits are needed.
+    fn best_prefix(&self, tokens: &[u32]) -> Option<(usize, usize)> {
+        self.prefixes
             .iter()
             .enumerate()
             .map(|(i, p)| (i, common_prefix(&p.tokens, tokens).min(tokens.len() - 1)))
-            .max_by_key(|&(_, n)| n);
-        match best {
-            Some((i, n)) if n > 0 => {
-                let mut cache = self.prefixes.swap_remove(i).cache;
-                cache.truncate(n);
-                (cache, n)
+            .max_by_key(|&(_, n)| n)
+            .filter(|&(_, n)| n > 0)
+    }
+
+    /// A cache for each prompt: its best cached prefix truncated to the shared part, or a new
+    /// one. An entry that several prompts of one batch share is copied for all but the last of
+    /// them (a copy is a memory copy; recomputing the prefix is a forward pass over it), and
+    /// taken out of the store for the last; entries no prompt uses stay.
+    fn checkout_caches(&mut self, prompts: &[Vec<u32>]) -> Result<Vec<(KvCache, usize)>> {
+        let choices: Vec<Option<(usize, usize)>> =
+            prompts.iter().map(|t| self.best_prefix(t)).collect();
+        let mut uses_left = vec![0usize; self.prefixes.len()];
+        for &(entry, _) in choices.iter().flatten() {
+            uses_left[entry] += 1;
+        }
+        let mut entries: Vec<Option<CachedPrefix>> = self.prefixes.drain(..).map(Some).collect();
+        let mut out = Vec::with_capacity(prompts.len());
+        let mut failure = None;
+        for choice in choices {
+            let Some((entry, shared)) = choice else {
+                out.push((self.model.new_cache(), 0));
+                continue;
+            };
+            uses_left[entry] -= 1;
+            let cache = if uses_left[entry] == 0 {
+                entries[entry].take().map(|p| p.cache)
+            } else {
+                match entries[entry].as_ref().map(|p| p.cache.try_clone()) {
+                    Some(Ok(copy)) => Some(copy),
+                    Some(Err(e)) => {
+                        failure = Some(e);
+                        None
+                    }
+                    None => None,
+                }
+            };
+            match cache {
+                Some(mut cache) => {
+                    cache.truncate(shared);
+                    out.push((cache, shared));
+                }
+                None => out.push((self.model.new_cache(), 0)),
             }
-            _ => (self.model.new_cache(), 0),
+        }
+        self.prefixes = entries.into_iter().flatten().collect();
+        match failure {
+            Some(e) => Err(e.into()),
+            None => Ok(out),
         }
     }
 
@@ -325,7 +377,7 @@ impl Llm {
     ) -> Result<Vec<Generation>> {
         let vocab = self.model.info().vocab_size;
         let ctx = self.model.info().context_length;
-        let mut seqs = Vec::with_capacity(requests.len());
+        let mut prompts = Vec::with_capacity(requests.len());
         for request in requests {
             request
                 .options
@@ -342,7 +394,11 @@ impl Llm {
                     context_length: ctx,
                 });
             }
-            let (cache, reused) = self.checkout_cache(&tokens);
+            prompts.push(tokens);
+        }
+        let caches = self.checkout_caches(&prompts)?;
+        let mut seqs = Vec::with_capacity(requests.len());
+        for ((request, tokens), (cache, reused)) in requests.iter().zip(prompts).zip(caches) {
             let constraint = match &request.options.json_schema {
                 Some(schema) => Some(super::json::compile_json_schema(
                     schema,
@@ -475,6 +531,18 @@ impl TextGenerator for Llm {
 
     fn generate_batch(&mut self, requests: &[GenerateRequest]) -> Result<Vec<Generation>> {
         Llm::generate_batch(self, requests)
+    }
+
+    fn context_length(&self) -> Option<usize> {
+        Some(self.model.info().context_length)
+    }
+
+    fn count_prompt_tokens(&self, prompt: &Prompt) -> Result<Option<usize>> {
+        self.prompt_tokens(prompt).map(|t| Some(t.len()))
+    }
+
+    fn reserve_prefix_cache(&mut self, conversations: usize) {
+        self.prefix_capacity = self.prefix_capacity.max(conversations);
     }
 }
 

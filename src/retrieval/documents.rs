@@ -136,16 +136,39 @@ pub fn steps_text(actions: &[String]) -> String {
 /// Only the initial state of each object is written: a final state describes the end of
 /// the activity, not the space.
 pub fn scene_graph_text(graph: &SceneGraph) -> String {
-    let objects: Vec<String> = graph
-        .nodes
-        .iter()
-        .map(|n| format!("{} ({})", n.name, n.initial_state.replace('_', " ")))
+    fn name<'a>(graph: &'a SceneGraph, id: &'a str) -> &'a str {
+        graph.node(id).map_or(id, |n| n.name.as_str())
+    }
+    scene_text(
+        graph
+            .nodes
+            .iter()
+            .map(|n| (n.name.as_str(), Some(n.initial_state.as_str()))),
+        graph.edges.iter().map(|e| {
+            (
+                name(graph, &e.from),
+                e.relation.as_str(),
+                name(graph, &e.to),
+            )
+        }),
+    )
+}
+
+/// [`scene_graph_text`] for any scene: objects as (name, initial state if known) in node
+/// order, placements as (from name, relation, to name) in edge order. An object without a
+/// known state is written by its name alone.
+pub fn scene_text<'a>(
+    objects: impl Iterator<Item = (&'a str, Option<&'a str>)>,
+    placements: impl Iterator<Item = (&'a str, &'a str, &'a str)>,
+) -> String {
+    let objects: Vec<String> = objects
+        .map(|(name, state)| match state {
+            Some(state) => format!("{name} ({})", state.replace('_', " ")),
+            None => name.to_owned(),
+        })
         .collect();
-    let name = |id: &str| graph.node(id).map_or(id.to_owned(), |n| n.name.clone());
-    let placements: Vec<String> = graph
-        .edges
-        .iter()
-        .map(|e| format!("{} {} {}", name(&e.from), e.relation.as_str(), name(&e.to)))
+    let placements: Vec<String> = placements
+        .map(|(from, relation, to)| format!("{from} {relation} {to}"))
         .collect();
     let mut text = format!("Objects: {}", objects.join(", "));
     if !placements.is_empty() {
