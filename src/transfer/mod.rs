@@ -17,6 +17,8 @@
 //!   identical calls computed once per task.
 //! - [`result`], [`trace`], [`display`]: what comes out (`--json`, `--trace`, the readable
 //!   rendering).
+//! - [`plan`]: target steps decomposed into `move` / `take` / `drop` / `interact` primitives,
+//!   and the products a step makes.
 //!
 //! The pipeline reaches language models only through [`crate::engine::TextGenerator`].
 //! Substitution knowledge and task requirements (`crate::data::substitution`,
@@ -26,6 +28,7 @@ pub mod context;
 pub mod display;
 pub mod error;
 pub mod pipeline;
+pub mod plan;
 pub mod prompt;
 pub mod rag;
 pub mod render;
@@ -38,6 +41,7 @@ pub mod variant;
 
 pub use error::TransferError;
 pub use pipeline::{transfer, transfer_many, BatchOutcome, TaskResults, TransferOptions};
+pub use plan::{Action, DropRelation, ObjectId, Plan, Primitive, Product, StepPlan};
 pub use result::{StageUse, TransferResult};
 pub use scene::{Scene, SceneNode, SceneProblem};
 pub use task::{TaskError, TaskProblem, TransferTask};
