@@ -3,6 +3,7 @@
 //!
 //! - [`task`]: what goes in (S, G, G_t), from a task file or a dataset pair, validated.
 //! - [`scene`]: scenes as the pipeline reads them (lenient about hand-written input).
+//! - [`executor`]: runs a plan over the target scene: which step and primitive fail, and why.
 //! - [`plan`]: target steps decomposed into `move` / `take` / `drop` / `interact` primitives,
 //!   and the products a step makes.
 //!
@@ -10,10 +11,12 @@
 //! Substitution knowledge and task requirements (`crate::data::substitution`,
 //! `crate::data::requirements`) are for judging; nothing here renders them into a prompt.
 
+pub mod executor;
 pub mod plan;
 pub mod scene;
 pub mod task;
 
+pub use executor::{execute, Execution, Finding, FindingKind, Simulation};
 pub use plan::{Action, DropRelation, ObjectId, Plan, Primitive, Product, StepPlan};
 pub use scene::{Scene, SceneNode, SceneProblem};
 pub use task::{TaskError, TaskProblem, TransferTask};

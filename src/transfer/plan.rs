@@ -80,6 +80,14 @@ impl From<String> for ObjectId {
     }
 }
 
+impl std::ops::Deref for ObjectId {
+    type Target = str;
+
+    fn deref(&self) -> &str {
+        &self.0
+    }
+}
+
 impl AsRef<str> for ObjectId {
     fn as_ref(&self) -> &str {
         &self.0

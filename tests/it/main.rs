@@ -21,3 +21,5 @@ mod store_cli;
 mod store_hub;
 mod store_local;
 mod store_pypi;
+mod transfer_executor;
+mod transfer_properties;
