@@ -17,6 +17,7 @@
 //!   identical calls computed once per task.
 //! - [`result`], [`trace`], [`display`]: what comes out (`--json`, `--trace`, the readable
 //!   rendering).
+//! - [`executor`]: runs a plan over the target scene: which step and primitive fail, and why.
 //! - [`plan`]: target steps decomposed into `move` / `take` / `drop` / `interact` primitives,
 //!   and the products a step makes.
 //!
@@ -27,6 +28,7 @@
 pub mod context;
 pub mod display;
 pub mod error;
+pub mod executor;
 pub mod pipeline;
 pub mod plan;
 pub mod prompt;
@@ -40,6 +42,7 @@ pub mod trace;
 pub mod variant;
 
 pub use error::TransferError;
+pub use executor::{execute, Execution, Finding, FindingKind, Simulation};
 pub use pipeline::{transfer, transfer_many, BatchOutcome, TaskResults, TransferOptions};
 pub use plan::{Action, DropRelation, ObjectId, Plan, Primitive, Product, StepPlan};
 pub use result::{StageUse, TransferResult};
