@@ -5,12 +5,14 @@
 
 mod support;
 
+mod architecture;
 mod data_build;
 mod data_files;
 mod data_malformed;
 mod data_pairs;
 mod embed_model;
 mod embed_reference;
+mod engine_batch;
 mod engine_models;
 mod engine_reference;
 mod index_vector;
