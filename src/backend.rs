@@ -65,6 +65,8 @@ pub enum BackendError {
         #[source]
         source: EmbedError,
     },
+    #[error(transparent)]
+    Retrieval(#[from] crate::retrieval::RetrievalError),
     #[error("`{model}` is {actual}, not {expected}; `retask models list` shows each model's kind")]
     WrongKind {
         model: String,
@@ -145,4 +147,23 @@ pub fn load_embedder(
         })?
         .with_model_id(resolved.id);
     Ok(Arc::new(embedder))
+}
+
+/// The retrieval databases of the embedder `embedder` (a manifest id or a directory) for
+/// `dataset`, where `retask index build` keeps them (`<store>/indexes/<embedder id>/`): loads
+/// the saved databases, or builds and saves them when they are missing or stale (`progress`
+/// sees the build). Returns whether it built.
+pub fn open_retrieval(
+    embedder: &str,
+    home: Option<&Path>,
+    dataset: &crate::data::Dataset,
+    threads: usize,
+    progress: &mut dyn FnMut(crate::retrieval::BuildProgress),
+) -> Result<(crate::retrieval::RetrievalDatabases, bool), BackendError> {
+    let embedder = load_embedder(embedder, home, threads)?;
+    let store = open_store(home)?;
+    let dir = crate::retrieval::default_dir(store.root(), embedder.model_id());
+    Ok(crate::retrieval::RetrievalDatabases::open_or_build(
+        &dir, dataset, embedder, progress,
+    )?)
 }

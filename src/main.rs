@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Transfer an action sequence to a target space (the paper's pipeline).
     Transfer(Box<cli::transfer::Args>),
+    /// Decompose a target sequence into move/take/drop/interact primitives and execute them.
+    Decompose(cli::decompose::Args),
     /// List, pull and verify models in the local model store.
     Models(cli::models::Args),
     /// Generate text (or a JSON document) with a local GGUF model.
@@ -34,6 +36,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Transfer(args) => cli::transfer::run(*args),
+        Command::Decompose(args) => cli::decompose::run(args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),
         Command::Bench(args) => cli::bench::run(args),

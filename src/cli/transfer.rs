@@ -1,20 +1,23 @@
 //! `retask transfer`: a thin shell over [`retask::transfer::transfer_many`].
 
-use super::common::{load_llm, open_store, ModelArgs};
+use super::common::{DataArgs, ModelArgs};
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
+use retask::backend;
 use retask::data::Dataset;
 use retask::engine::{SamplingOptions, TextGenerator};
-use retask::retrieval::{self, BuildProgress, RetrievalDatabases};
+use retask::retrieval::{BuildProgress, RetrievalDatabases};
 use retask::store::DEFAULT_EMBEDDER;
 use retask::transfer::display::render_text;
 use retask::transfer::rag::RetrievalOptions;
-use retask::transfer::{transfer_many, TransferOptions, TransferTask, Variant};
+use retask::transfer::{
+    transfer_many_observed, TransferOptions, TransferResult, TransferTask, Variant,
+};
 use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
-#[command(group(clap::ArgGroup::new("input").required(true).args(["pair", "task", "task_schema"])))]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["pair", "task", "task_schema", "result_schema"])))]
 pub struct Args {
     /// An evaluation pair of the dataset, e.g. `002c3b5c-ed86-4af3-99a1-4b497b7c8a86@040`
     /// (ids in data/pairs.jsonl).
@@ -26,6 +29,9 @@ pub struct Args {
     /// Print the JSON Schema of task files and exit.
     #[arg(long)]
     task_schema: bool,
+    /// Print the JSON Schema of the results that --json prints and exit.
+    #[arg(long)]
+    result_schema: bool,
     /// Which architectures to run: direct, goal, goal-rag, property, property-rag, or `all`;
     /// repeat or separate with commas. Variants of one task share identical calls.
     #[arg(
@@ -41,19 +47,25 @@ pub struct Args {
     /// Write every model call as one JSON line to this file.
     #[arg(long, value_name = "FILE")]
     trace: Option<PathBuf>,
-    /// Dataset directory (for --pair and for the retrieval databases).
-    #[arg(long, value_name = "DIR")]
-    data: Option<PathBuf>,
+    #[command(flatten)]
+    data: DataArgs,
     /// Sentence embedder of the retrieval databases (built on first use).
     #[arg(long, default_value = DEFAULT_EMBEDDER, value_name = "ID|DIR")]
     embedder: String,
     /// Tokens the retrieved documents may take in the Φc and Φp prompts.
     #[arg(long, default_value_t = retask::transfer::rag::DEFAULT_TOKEN_BUDGET)]
     retrieval_budget: usize,
+    /// How many times Φts may rewrite S_t after the executor finds a failure.
+    #[arg(long, default_value_t = retask::transfer::pipeline::DEFAULT_REFINEMENT_ROUNDS)]
+    rounds: usize,
     /// Sampling temperature (0: greedy, the default, which makes runs reproducible).
     #[arg(long, default_value_t = 0.0)]
     temperature: f32,
-    /// Seed for sampling (with --temperature above 0).
+    /// Repetition penalty (1: none; the default 1.2 keeps a small model from listing one
+    /// object four times).
+    #[arg(long, default_value_t = 1.2)]
+    repeat_penalty: f32,
+    /// Seed for sampling (with --temperature above 0, and for the rewrites).
     #[arg(long, default_value_t = 42)]
     seed: u64,
     #[command(flatten)]
@@ -73,11 +85,6 @@ fn parse_variants(names: &[String]) -> anyhow::Result<Vec<Variant>> {
     Ok(variants)
 }
 
-fn load_dataset(dir: Option<&PathBuf>) -> anyhow::Result<Dataset> {
-    let dir = dir.cloned().unwrap_or_else(Dataset::default_dir);
-    Dataset::load(&dir).with_context(|| format!("cannot load the dataset in {}", dir.display()))
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.task_schema {
         println!(
@@ -86,11 +93,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         return Ok(());
     }
+    if args.result_schema {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&TransferResult::json_schema())?
+        );
+        return Ok(());
+    }
     let variants = parse_variants(&args.variant)?;
     let mut dataset = None;
     let task = match (&args.pair, &args.task) {
         (Some(pair), _) => {
-            let data = dataset.insert(load_dataset(args.data.as_ref())?);
+            let data = dataset.insert(args.data.load()?);
             TransferTask::from_pair(data, pair)?
         }
         (None, Some(path)) => TransferTask::load(path)?,
@@ -99,25 +113,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let databases = if variants.iter().any(|v| v.uses_retrieval()) {
         let data = match dataset.take() {
             Some(d) => d,
-            None => load_dataset(args.data.as_ref())?,
+            None => args.data.load()?,
         };
         Some(open_databases(&args, &data)?)
     } else {
         None
     };
-    let mut llm = load_llm(&args.model)?;
+    let mut llm = backend::load_llm(&args.model.spec())?;
     let options = TransferOptions {
         sampling: SamplingOptions {
             temperature: args.temperature,
             seed: args.seed,
+            repetition_penalty: args.repeat_penalty,
             ..SamplingOptions::greedy()
         },
         retrieval: RetrievalOptions {
             token_budget: args.retrieval_budget,
             ..RetrievalOptions::default()
         },
+        refinement_rounds: args.rounds,
+        ..TransferOptions::default()
     };
     let spinner = ProgressBar::new_spinner();
+    spinner.set_style(ProgressStyle::with_template("{spinner} [{elapsed}] {msg}")?);
     spinner.set_message(format!(
         "transferring with {} ({})",
         llm.model_id(),
@@ -128,14 +146,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .join(", ")
     ));
     spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-    let outcome = transfer_many(
+    let started = std::time::Instant::now();
+    let outcome = transfer_many_observed(
         &mut llm,
         databases.as_ref(),
         std::slice::from_ref(&task),
         &variants,
         &options,
+        &mut |progress| spinner.set_message(progress.to_string()),
     );
     spinner.finish_and_clear();
+    eprintln!(
+        "{} variant(s) with {} in {:.1} s: {} model calls",
+        variants.len(),
+        llm.model_id(),
+        started.elapsed().as_secs_f64(),
+        outcome.calls.len()
+    );
     if let Some(path) = &args.trace {
         let mut file = std::io::BufWriter::new(
             std::fs::File::create(path)
@@ -172,7 +199,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// The retrieval databases of the chosen embedder, built on first use with a progress bar.
 fn open_databases(args: &Args, dataset: &Dataset) -> anyhow::Result<RetrievalDatabases> {
-    let store = open_store(args.model.home.as_ref())?;
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -180,15 +206,11 @@ fn open_databases(args: &Args, dataset: &Dataset) -> anyhow::Result<RetrievalDat
         )?
         .progress_chars("=> "),
     );
-    let threads = args
-        .model
-        .threads
-        .unwrap_or_else(super::common::default_threads);
-    let (databases, _) = retrieval::open_in_store(
-        &store,
+    let (databases, _) = backend::open_retrieval(
         &args.embedder,
+        args.model.store.home.as_deref(),
         dataset,
-        threads,
+        args.model.spec().thread_count(),
         &mut |p: BuildProgress| {
             bar.set_message(p.database.as_str());
             bar.set_length(p.total as u64);

@@ -26,10 +26,6 @@ pub enum RetrievalError {
     Embed(#[from] EmbedError),
     #[error("retrieval record {video_id} has no spatial annotation; run `retask data check`")]
     MissingSpatial { video_id: String },
-    #[error(transparent)]
-    Store(#[from] crate::store::StoreError),
-    #[error("`{spec}` is a language model, not a sentence embedder; pass an embedder id (default all-minilm-l6-v2)")]
-    NotAnEmbedder { spec: String },
     #[error("embedder `{embedder}` returned {got} vectors for {expected} texts")]
     EmbedderOutput {
         embedder: String,
@@ -104,29 +100,6 @@ pub fn retrieval_documents(
 /// next to the models, one directory per embedder so indexes of different embedders coexist.
 pub fn default_dir(store_root: &Path, embedder_id: &str) -> PathBuf {
     store_root.join("indexes").join(embedder_id)
-}
-
-/// The databases of the embedder `embedder_spec` (a model-store id or a directory) for
-/// `dataset`, where `retask index build` keeps them: pulls the embedder if it is not
-/// installed, then loads the saved databases, or builds and saves them when they are missing
-/// or stale. Returns whether it built.
-pub fn open_in_store(
-    store: &crate::store::Store,
-    embedder_spec: &str,
-    dataset: &Dataset,
-    threads: usize,
-    progress: &mut dyn FnMut(BuildProgress),
-) -> Result<(RetrievalDatabases, bool), RetrievalError> {
-    let model = store.ensure(embedder_spec)?;
-    if model.kind != crate::store::ModelKind::Embedder {
-        return Err(RetrievalError::NotAnEmbedder {
-            spec: embedder_spec.to_owned(),
-        });
-    }
-    let embedder = crate::engine::embed::BertEmbedder::load(&model.path, threads)?
-        .with_model_id(model.id.clone());
-    let dir = default_dir(store.root(), &model.id);
-    RetrievalDatabases::open_or_build(&dir, dataset, Arc::new(embedder), progress)
 }
 
 impl RetrievalDatabases {

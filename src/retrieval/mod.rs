@@ -19,8 +19,8 @@ pub mod databases;
 pub mod documents;
 
 pub use databases::{
-    default_dir, open_in_store, retrieval_documents, BuildProgress, Database, RetrievalDatabases,
-    RetrievalError, Retrieved, DEFAULT_K, GOAL_STEP_FILE, SPATIAL_FILE,
+    default_dir, retrieval_documents, BuildProgress, Database, RetrievalDatabases, RetrievalError,
+    Retrieved, DEFAULT_K, GOAL_STEP_FILE, SPATIAL_FILE,
 };
 pub use documents::{
     goal_step_text, parse_action_list, scene_graph_text, scene_text, steps_text, DocumentStep,

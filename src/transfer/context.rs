@@ -6,6 +6,7 @@ use super::error::TransferError;
 use super::prompt::{self, messages};
 use super::rag::RetrievedContext;
 use super::render::{numbered, object_names, one_line, scene_listing};
+use super::stages::decompose;
 use super::stages::target_sequence::{self, ProductCandidate};
 use super::stages::{
     common_property, core_activity, core_property, target_property, CoreActivity, CoreProperty,
@@ -306,6 +307,24 @@ impl PairContext {
             ),
             schema: target_sequence::schema(steps, &self.target_ids),
             max_tokens: target_sequence::max_tokens(steps.len()),
+        })
+    }
+
+    /// Decomposition: the performed steps of `s_t` into primitives over G_t's ids.
+    pub fn decompose(&self, s_t: &TargetSequence) -> Result<StageCall, TransferError> {
+        let tail = prompt::render(
+            "decompose.jinja",
+            context! { steps => s_t.listing(), products => !self.products.is_empty() },
+        )?;
+        let steps = s_t.performed().count();
+        Ok(StageCall {
+            stage: Stage::Decompose,
+            messages: messages(
+                &self.system,
+                &[&self.source_block, &self.target_block, &tail],
+            ),
+            schema: decompose::schema(steps, &self.target_ids),
+            max_tokens: decompose::max_tokens(steps),
         })
     }
 }

@@ -37,7 +37,7 @@ fn mentions(text: &str, name: &str) -> bool {
 /// The substitutions a modified step makes, as `(pan → pot)`, `(+ salt)` or `(− pepper)`:
 /// source objects its source text names that the target text does not, and target objects
 /// it uses that the source text does not name.
-pub fn substitutions(
+pub fn replacements(
     source_text: &str,
     target_text: &str,
     target_objects: &[String],
@@ -77,8 +77,8 @@ fn property_table(out: &mut String, result: &TransferResult) {
         .unwrap_or_default();
     let _ = writeln!(
         out,
-        "\n  {:<10} {:<22} {:<18} {:<18} {}",
-        "", "key", "P", "P_cp", "P_t"
+        "\n  {:<10} {:<22} {:<18} {:<18} P_t",
+        "", "key", "P", "P_cp"
     );
     for (d, (dictionary, entries)) in p.dictionaries().iter().enumerate() {
         let word = if *dictionary == "verb" {
@@ -178,7 +178,7 @@ pub fn render_text(result: &TransferResult, task: &TransferTask) -> String {
         let subs = if step.decision == Decision::Add {
             "(added)".to_owned()
         } else {
-            substitutions(&source, &step.text, &step.objects, task)
+            replacements(&source, &step.text, &step.objects, task)
         };
         if !subs.is_empty() {
             let _ = write!(line, "  {subs}");
@@ -187,6 +187,46 @@ pub fn render_text(result: &TransferResult, task: &TransferTask) -> String {
             let _ = write!(line, "  makes {}", step.makes.join(", "));
         }
         let _ = writeln!(out, "{line}");
+        if let Some(plan) = result.plan.steps.get(number - 1) {
+            let primitives: Vec<String> = plan.primitives.iter().map(|p| p.to_string()).collect();
+            let _ = writeln!(
+                out,
+                "  {}        {}",
+                fit("", width + 4),
+                primitives.join(" ")
+            );
+        }
+    }
+    let execution = &result.execution;
+    let _ = writeln!(
+        out,
+        "\nExecutor: {} ({} of {} steps executable){}",
+        if execution.executable {
+            "executable"
+        } else {
+            "NOT executable"
+        },
+        execution.executable_steps,
+        execution.steps.len(),
+        match result.refinements.len() {
+            0 => String::new(),
+            n => format!(" after {n} rewrite(s)"),
+        }
+    );
+    for finding in execution.findings() {
+        let _ = writeln!(out, "  {}: {finding}", finding.kind.as_str());
+    }
+    for attempt in &result.refinements {
+        let failures = attempt.execution.failures().count();
+        let _ = writeln!(
+            out,
+            "  round {}: {failures} failure(s), first: {}",
+            attempt.round,
+            attempt
+                .execution
+                .first_failure()
+                .map_or_else(String::new, |f| f.to_string())
+        );
     }
     let _ = writeln!(
         out,
@@ -213,6 +253,7 @@ pub fn render_text(result: &TransferResult, task: &TransferTask) -> String {
     if result.retrieval_seconds > 0.0 {
         let _ = writeln!(out, "  retrieval: {:.2} s", result.retrieval_seconds);
     }
+    let _ = writeln!(out, "  executor: {:.4} s", result.executor_seconds);
     out
 }
 
@@ -247,7 +288,7 @@ mod tests {
         };
         let ids = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         assert_eq!(
-            substitutions(
+            replacements(
                 "Fry the steak in the frying pan",
                 "Fry the steak in the pot",
                 &ids(&["steak", "pot"]),
@@ -256,11 +297,11 @@ mod tests {
             "(frying pan → pot)"
         );
         assert_eq!(
-            substitutions("Add pepper", "Add nothing", &[], &task),
+            replacements("Add pepper", "Add nothing", &[], &task),
             "(− pepper)"
         );
         assert_eq!(
-            substitutions("Season", "Season with salt", &ids(&["salt"]), &task),
+            replacements("Season", "Season with salt", &ids(&["salt"]), &task),
             "(+ salt)"
         );
         assert_eq!(fit("abcdef", 4), "abc…");

@@ -43,7 +43,10 @@ pub mod variant;
 
 pub use error::TransferError;
 pub use executor::{execute, Execution, Finding, FindingKind, Simulation};
-pub use pipeline::{transfer, transfer_many, BatchOutcome, TaskResults, TransferOptions};
+pub use pipeline::{
+    decompose, transfer, transfer_many, transfer_many_observed, BatchOutcome, Decomposition,
+    Progress, TaskResults, TransferOptions,
+};
 pub use plan::{Action, DropRelation, ObjectId, Plan, Primitive, Product, StepPlan};
 pub use result::{StageUse, TransferResult};
 pub use scene::{Scene, SceneNode, SceneProblem};

@@ -15,10 +15,13 @@
 //! (see [`crate::transfer::prompt`]); the pipeline asks the generator to keep one cached
 //! prefix per task of the batch alive ([`TextGenerator::reserve_prefix_cache`]).
 
-use super::context::{Guidance, PairContext, StageCall};
+use super::context::{Guidance, PairContext, Refinement, StageCall};
 use super::error::TransferError;
+use super::executor::{execute, Execution};
+use super::plan::Plan;
 use super::rag::{self, RetrievalOptions};
-use super::result::{StageUse, TransferResult};
+use super::result::{Attempt, StageUse, TransferResult};
+use super::stages::decompose::{self, DecompositionDoc};
 use super::stages::target_sequence::{self, TargetSequenceDoc};
 use super::stages::{
     common_property, target_property, CoreActivity, CoreProperty, Stage, TargetSequence,
@@ -36,17 +39,57 @@ use std::time::Instant;
 /// How to run the chain.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TransferOptions {
-    /// Sampling for every call (default greedy: the same task gives the same result).
+    /// Sampling for every call (default: greedy with a repetition penalty of 1.2, so the same
+    /// task gives the same result; without the penalty a small model lists one object id
+    /// four times).
     pub sampling: SamplingOptions,
     /// How p_rag is retrieved and cut.
     pub retrieval: RetrievalOptions,
+    /// How many times Φts may rewrite S_t after the executor finds a failure.
+    pub refinement_rounds: usize,
+    /// The temperature of the rewrites (seeded with `sampling.seed` + round, so still
+    /// reproducible): greedy decoding tends to write the same S_t again.
+    pub refinement_temperature: f32,
 }
+
+/// Rewrites after executor findings, unless configured otherwise.
+pub const DEFAULT_REFINEMENT_ROUNDS: usize = 2;
+
+/// Findings shown to Φts per rewrite (the first ones in plan order).
+const FINDINGS_SHOWN: usize = 4;
 
 impl Default for TransferOptions {
     fn default() -> Self {
         TransferOptions {
-            sampling: SamplingOptions::greedy(),
+            sampling: default_sampling(),
             retrieval: RetrievalOptions::default(),
+            refinement_rounds: DEFAULT_REFINEMENT_ROUNDS,
+            refinement_temperature: 0.7,
+        }
+    }
+}
+
+/// Greedy decoding with a repetition penalty of 1.2 (see [`TransferOptions::sampling`]).
+pub fn default_sampling() -> SamplingOptions {
+    SamplingOptions {
+        repetition_penalty: 1.2,
+        ..SamplingOptions::greedy()
+    }
+}
+
+impl TransferOptions {
+    /// The sampling of a `stage` call in refinement round `round`: the chain's own, except
+    /// for Φts rewrites.
+    pub fn sampling_for(&self, stage: Stage, round: usize) -> SamplingOptions {
+        if round == 0 || stage != Stage::TargetSequence {
+            return self.sampling.clone();
+        }
+        SamplingOptions {
+            temperature: self.refinement_temperature,
+            top_k: 40,
+            top_p: 0.95,
+            seed: self.sampling.seed.wrapping_add(round as u64),
+            ..self.sampling.clone()
         }
     }
 }
@@ -97,6 +140,8 @@ struct Job {
     task: usize,
     variant: Variant,
     next: Next,
+    /// 0 for the first Φts and decomposition, n after the n-th executor failure.
+    round: usize,
     /// The call the job waits on: its memo key and the call.
     pending: Option<(String, StageCall)>,
     core_activity: Option<CoreActivity>,
@@ -104,6 +149,9 @@ struct Job {
     common_property: Option<CoreProperty>,
     target_property: Option<CoreProperty>,
     target_sequence: Option<TargetSequence>,
+    /// Every S_t with its plan and verdict, in round order; the last is the result.
+    attempts: Vec<Attempt>,
+    executor_seconds: f64,
     uses: Vec<StageUse>,
     error: Option<TransferError>,
 }
@@ -119,12 +167,15 @@ impl Job {
             task,
             variant,
             next: Next::Stage(first),
+            round: 0,
             pending: None,
             core_activity: None,
             core_property: None,
             common_property: None,
             target_property: None,
             target_sequence: None,
+            attempts: Vec::new(),
+            executor_seconds: 0.0,
             uses: Vec::new(),
             error: None,
         }
@@ -145,7 +196,10 @@ impl Job {
         match stages.iter().position(|&s| s == stage) {
             Some(i) if i + 1 < stages.len() => Next::Stage(stages[i + 1]),
             Some(_) => Next::Stage(Stage::TargetSequence),
-            None => Next::Done,
+            None => match stage {
+                Stage::TargetSequence => Next::Stage(Stage::Decompose),
+                _ => Next::Done,
+            },
         }
     }
 
@@ -173,16 +227,60 @@ impl Job {
                 p.ok_or_else(missing)?,
                 self.common_property.as_ref().ok_or_else(missing)?,
             )?,
-            Stage::TargetSequence => ctx.target_sequence(
-                Guidance {
-                    core_activity: c,
-                    core_property: p,
-                    target_property: self.target_property.as_ref(),
-                },
-                None,
-            )?,
-            Stage::Decompose => return Ok(None),
+            Stage::TargetSequence => {
+                let findings: Vec<String>;
+                let refinement = match self.attempts.last() {
+                    Some(last) => {
+                        findings = last
+                            .execution
+                            .failures()
+                            .take(FINDINGS_SHOWN)
+                            .map(|f| f.to_string())
+                            .collect();
+                        Some(Refinement {
+                            previous: &last.target_sequence,
+                            findings: &findings,
+                        })
+                    }
+                    None => None,
+                };
+                ctx.target_sequence(
+                    Guidance {
+                        core_activity: c,
+                        core_property: p,
+                        target_property: self.target_property.as_ref(),
+                    },
+                    refinement,
+                )?
+            }
+            Stage::Decompose => {
+                ctx.decompose(self.target_sequence.as_ref().ok_or_else(missing)?)?
+            }
         }))
+    }
+
+    /// Runs the executor on `plan` for the current S_t and decides what comes next: done
+    /// when the plan executes or the rounds are spent, else a rewrite.
+    fn judge(&mut self, ctx: &PairContext, plan: Plan, options: &TransferOptions) {
+        let started = Instant::now();
+        let execution = execute(&ctx.task.target_scene, &plan);
+        self.executor_seconds += started.elapsed().as_secs_f64();
+        let executable = execution.executable;
+        let s_t = self.target_sequence.as_ref().expect("S_t before its plan");
+        // A rewrite identical to an earlier S_t would get the same plan and the same verdict.
+        let repeated = self.attempts.iter().any(|a| &a.target_sequence == s_t);
+        self.attempts.push(Attempt {
+            round: self.round,
+            target_sequence: self.target_sequence.take().expect("S_t before its plan"),
+            plan,
+            execution,
+        });
+        if executable || repeated || self.round >= options.refinement_rounds {
+            self.next = Next::Done;
+        } else {
+            self.round += 1;
+            self.next = Next::Stage(Stage::TargetSequence);
+        }
     }
 
     /// Takes the answer to the job's pending call.
@@ -191,6 +289,7 @@ impl Job {
         ctx: &PairContext,
         stage: Stage,
         generation: &Generation,
+        options: &TransferOptions,
     ) -> Result<(), TransferError> {
         let task = || ctx.task_name();
         let mismatch = |message: String| TransferError::Mismatch {
@@ -246,9 +345,24 @@ impl Job {
                 {
                     return Err(mismatch(format!("`{id}` is not an id of G_t")));
                 }
+                let nothing_to_do = s_t.performed().next().is_none();
                 self.target_sequence = Some(s_t);
+                if nothing_to_do {
+                    // Every step dropped: an empty plan, judged without a call.
+                    self.judge(ctx, Plan::default(), options);
+                    return Ok(());
+                }
             }
-            Stage::Decompose => {}
+            Stage::Decompose => {
+                let doc: DecompositionDoc = parse(ctx, stage, generation)?;
+                let s_t = self
+                    .target_sequence
+                    .as_ref()
+                    .expect("S_t before decomposition");
+                let plan = decompose::plan(doc, s_t, &ctx.products).map_err(mismatch)?;
+                self.judge(ctx, plan, options);
+                return Ok(());
+            }
         }
         self.next = self.after(stage);
         Ok(())
@@ -263,13 +377,12 @@ impl Job {
         if let Some(e) = self.error {
             return Err(e);
         }
-        let target_sequence = self
-            .target_sequence
-            .ok_or_else(|| TransferError::Mismatch {
-                task: ctx.task_name(),
-                stage: Stage::TargetSequence,
-                message: "the chain ended without a target sequence (a pipeline bug)".into(),
-            })?;
+        let mut attempts = self.attempts;
+        let last = attempts.pop().ok_or_else(|| TransferError::Mismatch {
+            task: ctx.task_name(),
+            stage: Stage::TargetSequence,
+            message: "the chain ended without a target sequence (a pipeline bug)".into(),
+        })?;
         let rag = self.variant.uses_retrieval();
         Ok(TransferResult {
             task: ctx.task.id.clone(),
@@ -281,9 +394,13 @@ impl Job {
             common_property: self.common_property,
             target_property: self.target_property,
             products: ctx.products.clone(),
-            target_sequence,
+            target_sequence: last.target_sequence,
+            plan: last.plan,
+            execution: last.execution,
+            refinements: attempts,
             calls: self.uses,
             retrieval_seconds: if rag { retrieval_seconds } else { 0.0 },
+            executor_seconds: self.executor_seconds,
         })
     }
 }
@@ -403,6 +520,42 @@ fn prepare(
     })
 }
 
+/// What [`transfer_many_observed`] reports before each batched model call.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Progress {
+    /// The batch's number, from 1.
+    pub batch: usize,
+    /// The calls of this batch per stage, in chain order (refinement round > 0 included).
+    pub stages: Vec<(Stage, usize)>,
+    /// The highest refinement round among this batch's calls.
+    pub round: usize,
+    /// (task, variant) jobs finished so far (with a result or an error), and all of them.
+    pub jobs_done: usize,
+    pub jobs: usize,
+    /// Model calls computed so far, and those answered from a task's memo instead.
+    pub calls_computed: usize,
+    pub calls_shared: usize,
+}
+
+impl std::fmt::Display for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let stages: Vec<String> = self
+            .stages
+            .iter()
+            .map(|(stage, n)| format!("{} x{n}", stage.symbol()))
+            .collect();
+        write!(f, "batch {}: {}", self.batch, stages.join(", "))?;
+        if self.round > 0 {
+            write!(f, " (rewrite round {})", self.round)?;
+        }
+        write!(
+            f,
+            "; {}/{} done, {} calls made, {} shared",
+            self.jobs_done, self.jobs, self.calls_computed, self.calls_shared
+        )
+    }
+}
+
 /// Runs `variants` on every task, advancing all of them stage by stage together (see the
 /// module docs). Tasks fail alone: a bad task, or a failing call of one job, never stops the
 /// others.
@@ -413,6 +566,21 @@ pub fn transfer_many(
     variants: &[Variant],
     options: &TransferOptions,
 ) -> BatchOutcome {
+    transfer_many_observed(generator, databases, tasks, variants, options, &mut |_| {})
+}
+
+/// [`transfer_many`], calling `on_progress` before each batched model call (a long run's
+/// progress bar).
+pub fn transfer_many_observed(
+    generator: &mut dyn TextGenerator,
+    databases: Option<&RetrievalDatabases>,
+    tasks: &[TransferTask],
+    variants: &[Variant],
+    options: &TransferOptions,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> BatchOutcome {
+    let mut batches = 0usize;
+    let mut shared = 0usize;
     let model = generator.model_id().to_owned();
     let mut states: Vec<Result<TaskState, TransferError>> = tasks
         .iter()
@@ -444,15 +612,18 @@ pub fn transfer_many(
                         break;
                     }
                 };
-                let key = serde_json::to_string(&call.request(&options.sampling))
-                    .expect("requests serialize");
+                let key = serde_json::to_string(
+                    &call.request(&options.sampling_for(call.stage, job.round)),
+                )
+                .expect("requests serialize");
                 match state.memo.get(&key) {
                     Some((generation, record)) => {
                         let stage = call.stage;
                         let generation = generation.clone();
                         let record = *record;
                         note_use(&mut calls[record], job, false);
-                        if let Err(e) = job.accept(&state.ctx, stage, &generation) {
+                        shared += 1;
+                        if let Err(e) = job.accept(&state.ctx, stage, &generation, options) {
                             job.error = Some(e);
                             break;
                         }
@@ -473,7 +644,7 @@ pub fn transfer_many(
             .any(|j| j.pending.is_some() && j.in_representation());
         // The distinct calls of this round, grouped by task (so one task's requests sit
         // together), with the jobs waiting on each.
-        let mut batch: Vec<(usize, String, StageCall)> = Vec::new();
+        let mut batch: Vec<(usize, String, StageCall, usize)> = Vec::new();
         let mut waiting: Vec<(usize, usize)> = Vec::new(); // (job, index in batch)
         for (j, job) in jobs.iter().enumerate() {
             let Some((key, call)) = &job.pending else {
@@ -484,11 +655,11 @@ pub fn transfer_many(
             }
             let index = match batch
                 .iter()
-                .position(|(t, k, _)| *t == job.task && k == key)
+                .position(|(t, k, _, _)| *t == job.task && k == key)
             {
                 Some(i) => i,
                 None => {
-                    batch.push((job.task, key.clone(), call.clone()));
+                    batch.push((job.task, key.clone(), call.clone(), job.round));
                     batch.len() - 1
                 }
             };
@@ -501,21 +672,48 @@ pub fn transfer_many(
         order.sort_by_key(|&i| batch[i].0);
         let requests: Vec<GenerateRequest> = order
             .iter()
-            .map(|&i| batch[i].2.request(&options.sampling))
+            .map(|&i| {
+                batch[i]
+                    .2
+                    .request(&options.sampling_for(batch[i].2.stage, batch[i].3))
+            })
             .collect();
+        batches += 1;
+        let mut stages: Vec<(Stage, usize)> = Vec::new();
+        for (_, _, call, _) in &batch {
+            match stages.iter_mut().find(|(s, _)| *s == call.stage) {
+                Some((_, n)) => *n += 1,
+                None => stages.push((call.stage, 1)),
+            }
+        }
+        stages.sort_by_key(|(s, _)| *s);
+        on_progress(&Progress {
+            batch: batches,
+            stages,
+            round: batch.iter().map(|b| b.3).max().unwrap_or(0),
+            jobs_done: jobs.iter().filter(|j| !j.live()).count(),
+            jobs: jobs.len(),
+            calls_computed: calls.len(),
+            calls_shared: shared,
+        });
         let generations = generate_isolated(generator, &requests);
         let mut record_of = vec![0usize; batch.len()];
         let mut outcome_of: Vec<Option<Result<Generation, String>>> = vec![None; batch.len()];
         for (slot, &i) in order.iter().enumerate() {
-            let (t, key, call) = &batch[i];
+            let (t, key, call, round) = &batch[i];
             let state = states[*t].as_mut().expect("prepared");
             match &generations[slot] {
                 Ok(generation) => {
                     let mut record = CallRecord::from_generation(
                         generation,
                         call.stage,
-                        0,
+                        *round,
                         call.messages.clone(),
+                        requests[slot]
+                            .options
+                            .json_schema
+                            .clone()
+                            .unwrap_or_default(),
                         &model,
                         requests.len(),
                     );
@@ -547,8 +745,9 @@ pub fn transfer_many(
                 Ok(generation) => {
                     // The first job on a call computed it; the others share it.
                     let first = calls[record_of[i]].variants.is_empty();
+                    shared += usize::from(!first);
                     note_use(&mut calls[record_of[i]], job, first);
-                    if let Err(e) = job.accept(&state.ctx, call.stage, generation) {
+                    if let Err(e) = job.accept(&state.ctx, call.stage, generation, options) {
                         job.error = Some(e);
                     }
                 }
@@ -585,7 +784,9 @@ fn note_use(record: &mut CallRecord, job: &mut Job, computed: bool) {
     if !record.variants.contains(&job.variant) {
         record.variants.push(job.variant);
     }
-    job.uses.push(StageUse::from_record(record, computed));
+    let mut use_ = StageUse::from_record(record, computed);
+    use_.round = job.round;
+    job.uses.push(use_);
 }
 
 /// Runs a batch; if it fails as a whole, runs its requests one by one so that one bad
@@ -601,5 +802,223 @@ fn generate_isolated(
             .map(|r| generator.generate(r).map_err(|e| e.to_string()))
             .collect(),
         Err(e) => vec![Err(e.to_string())],
+    }
+}
+
+/// What [`decompose`] returns: the plan of a sequence and the executor's verdict on it.
+pub struct Decomposition {
+    pub plan: Plan,
+    pub execution: Execution,
+    /// The model call.
+    pub call: CallRecord,
+}
+
+/// Decomposes a given S_t (from a transfer, or written by hand) in the target scene of
+/// `task` into primitives and runs the executor on them: `retask decompose`.
+pub fn decompose(
+    generator: &mut dyn TextGenerator,
+    task: &TransferTask,
+    s_t: &TargetSequence,
+    options: &TransferOptions,
+) -> Result<Decomposition, TransferError> {
+    task.validate()
+        .map_err(|problems| super::task::TaskError::Invalid {
+            path: None,
+            problems,
+        })?;
+    let ctx = PairContext::new(task.clone(), None)?;
+    let model = generator.model_id().to_owned();
+    if s_t.performed().next().is_none() {
+        return Err(TransferError::Mismatch {
+            task: ctx.task_name(),
+            stage: Stage::Decompose,
+            message: "the sequence has no steps to decompose".into(),
+        });
+    }
+    let call = ctx.decompose(s_t)?;
+    check_fits(generator, &ctx, &call)?;
+    let generation = generator
+        .generate(&call.request(&options.sampling_for(Stage::Decompose, 0)))
+        .map_err(|source| TransferError::Engine {
+            task: ctx.task_name(),
+            stage: Stage::Decompose,
+            source,
+        })?;
+    let mut record = CallRecord::from_generation(
+        &generation,
+        Stage::Decompose,
+        0,
+        call.messages.clone(),
+        call.schema.clone(),
+        &model,
+        1,
+    );
+    record.task = task.id.clone();
+    record.parsed = parse_json_generation(&generation).ok();
+    let doc: DecompositionDoc = parse(&ctx, Stage::Decompose, &generation)?;
+    let plan =
+        decompose::plan(doc, s_t, &ctx.products).map_err(|message| TransferError::Mismatch {
+            task: ctx.task_name(),
+            stage: Stage::Decompose,
+            message,
+        })?;
+    let execution = execute(&task.target_scene, &plan);
+    Ok(Decomposition {
+        plan,
+        execution,
+        call: record,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::{GenerationStats, StopReason};
+    use crate::transfer::scene::{Scene, SceneNode};
+
+    /// Stands in for a model in this one test: answers each call from a script chosen by
+    /// what its prompt asks, so the refinement loop can be driven through a failure.
+    struct Scripted {
+        prompts: Vec<String>,
+    }
+
+    impl TextGenerator for Scripted {
+        fn model_id(&self) -> &str {
+            "scripted"
+        }
+
+        fn generate(
+            &mut self,
+            request: &GenerateRequest,
+        ) -> crate::engine::error::Result<Generation> {
+            let Prompt::Chat(messages) = &request.prompt else {
+                panic!("the pipeline sends chat prompts");
+            };
+            let user = &messages[1].content;
+            self.prompts.push(user.clone());
+            let text = if user.contains("primitive actions") {
+                if user.contains("Open the fridge") {
+                    r#"{"steps":[{"step":1,"primitives":[{"primitive":"move","object":"fridge"},{"primitive":"interact","object":"fridge","action":"open"},{"primitive":"take","object":"steak"}]}]}"#
+                } else {
+                    r#"{"steps":[{"step":1,"primitives":[{"primitive":"move","object":"fridge"},{"primitive":"take","object":"steak"}]}]}"#
+                }
+            } else if user.contains("could not carry it out") {
+                r#"{"steps":[{"step":1,"decision":"modify","text":"Open the fridge and take the steak","objects":["fridge","steak"]}]}"#
+            } else {
+                r#"{"steps":[{"step":1,"decision":"keep","text":"Take the steak from the fridge","objects":["steak","fridge"]}]}"#
+            };
+            Ok(Generation {
+                text: text.into(),
+                tokens: vec![],
+                stats: GenerationStats {
+                    prompt_tokens: 100,
+                    reused_prompt_tokens: 0,
+                    generated_tokens: 10,
+                    forced_tokens: 5,
+                    prompt_seconds: 0.0,
+                    decode_seconds: 0.0,
+                    constraint_seconds: 0.0,
+                    constraint_us_per_token: vec![],
+                    stop_reason: StopReason::ConstraintComplete,
+                },
+            })
+        }
+    }
+
+    fn node(id: &str, state: Option<&str>) -> SceneNode {
+        SceneNode {
+            id: id.into(),
+            name: id.into(),
+            category: None,
+            initial_state: state.map(Into::into),
+            final_state: None,
+        }
+    }
+
+    /// A steak in a closed fridge, to be taken out (a plan must open the fridge first).
+    fn fridge_task() -> TransferTask {
+        let scene = Scene {
+            nodes: vec![node("fridge", Some("closed")), node("steak", Some("raw"))],
+            edges: vec![crate::data::scene::Edge {
+                from: "steak".into(),
+                relation: crate::data::scene::Relation::In,
+                to: "fridge".into(),
+            }],
+        };
+        TransferTask {
+            id: Some("steak".into()),
+            source_sequence: vec!["Take the steak from the fridge".into()],
+            source_scene: scene.clone(),
+            target_scene: scene,
+        }
+    }
+
+    #[test]
+    fn a_failing_plan_is_rewritten_with_the_findings_and_the_verdict_is_on_the_final_plan() {
+        let task = fridge_task();
+        let mut model = Scripted { prompts: vec![] };
+        let (result, calls) = transfer(
+            &mut model,
+            None,
+            &task,
+            Variant::Direct,
+            &TransferOptions::default(),
+        );
+        let result = result.unwrap();
+        assert_eq!(result.refinements.len(), 1, "one rewrite");
+        let first = &result.refinements[0];
+        assert!(!first.execution.executable);
+        let finding = first.execution.first_failure().unwrap();
+        assert_eq!(finding.at.step, 0);
+        assert_eq!(finding.primitive.as_deref(), Some("take(steak)"));
+        assert!(
+            result.execution.executable,
+            "{:?}",
+            result.execution.failures().collect::<Vec<_>>()
+        );
+        assert_eq!(
+            result.target_sequence.steps[0].text,
+            "Open the fridge and take the steak"
+        );
+        let rounds: Vec<(Stage, usize)> = calls.iter().map(|c| (c.stage, c.round)).collect();
+        assert_eq!(
+            rounds,
+            [
+                (Stage::TargetSequence, 0),
+                (Stage::Decompose, 0),
+                (Stage::TargetSequence, 1),
+                (Stage::Decompose, 1)
+            ]
+        );
+        // The rewrite saw the previous S_t and the executor's finding.
+        let rewrite = &model.prompts[2];
+        assert!(
+            rewrite.contains("1. Take the steak from the fridge [steak, fridge]"),
+            "{rewrite}"
+        );
+        assert!(rewrite.contains(&finding.to_string()), "{rewrite}");
+    }
+
+    #[test]
+    fn rounds_are_bounded() {
+        let task = fridge_task();
+        let options = TransferOptions {
+            refinement_rounds: 0,
+            ..TransferOptions::default()
+        };
+        let (result, calls) = transfer(
+            &mut Scripted { prompts: vec![] },
+            None,
+            &task,
+            Variant::Direct,
+            &options,
+        );
+        let result = result.unwrap();
+        assert!(result.refinements.is_empty());
+        assert!(
+            !result.execution.executable,
+            "no rounds: the failing plan is the result"
+        );
+        assert_eq!(calls.len(), 2);
     }
 }

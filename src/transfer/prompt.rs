@@ -19,8 +19,8 @@
 //! four components (task, input, step, output format), with the input section (what S, G
 //! and G_t are) where G_t first appears; the core-representation prompts (Φc, Φp) omit it,
 //! as the paper's do. The worked examples are from the dataset's retrieval split (records
-//! 0a01978c "Make pancake" and grp-4730 "Making stir fried noodles"), never from an
-//! evaluation video.
+//! b2a1b8ca "make flatbread", 8253ab0b "Cutting melon", 0a01978c "Make pancake" and
+//! grp-a8ce8831 "make stew or soup"), never from an evaluation video.
 
 use crate::engine::Message;
 use minijinja::Environment;

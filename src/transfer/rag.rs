@@ -103,19 +103,19 @@ pub fn scene_query(scene: &Scene) -> String {
     )
 }
 
+/// The top documents of both databases: f_gs(S) and f_s(G).
+pub type Hits = (
+    Vec<Retrieved<GoalStepDocument>>,
+    Vec<Retrieved<SpatialDocument>>,
+);
+
 /// Queries both databases for a task's S and G.
 pub fn retrieve(
     databases: &RetrievalDatabases,
     sequence: &[String],
     source: &Scene,
     k: usize,
-) -> Result<
-    (
-        Vec<Retrieved<GoalStepDocument>>,
-        Vec<Retrieved<SpatialDocument>>,
-    ),
-    RetrievalError,
-> {
+) -> Result<Hits, RetrievalError> {
     let goal_step = databases.f_gs(sequence, k)?;
     let spatial = databases.query_spatial(&scene_query(source), k)?;
     Ok((goal_step, spatial))

@@ -59,11 +59,14 @@ fn item(node: &SceneNode) -> String {
     label
 }
 
+/// The objects placed on or in one carrier, for [`scene_listing`].
+type Group<'a> = (usize, &'static str, Vec<&'a SceneNode>);
+
 /// The scene as lines grouped by place (see the module docs). Deterministic: carriers in
 /// order of their first placed object, items in node order.
 pub fn scene_listing(scene: &Scene) -> String {
-    // carrier id -> (relation word, placed ids in node order)
-    let mut groups: BTreeMap<&str, (usize, &'static str, Vec<&SceneNode>)> = BTreeMap::new();
+    // carrier id -> (order of first appearance, relation word, placed nodes in node order)
+    let mut groups: BTreeMap<&str, Group> = BTreeMap::new();
     let mut unplaced = Vec::new();
     for (order, node) in scene.nodes.iter().enumerate() {
         match scene.placement_of(&node.id) {
@@ -80,8 +83,7 @@ pub fn scene_listing(scene: &Scene) -> String {
             None => unplaced.push(node),
         }
     }
-    let mut groups: Vec<(&str, (usize, &'static str, Vec<&SceneNode>))> =
-        groups.into_iter().collect();
+    let mut groups: Vec<(&str, Group)> = groups.into_iter().collect();
     groups.sort_by_key(|(_, (order, _, _))| *order);
     let mut out = String::new();
     for (carrier, (_, word, items)) in groups {

@@ -1,7 +1,14 @@
-//! What a transfer produces: every intermediate representation, the final S_t, and how each
-//! stage's call went. Serialisable with a JSON Schema (`retask transfer --json`; the
-//! evaluation and the report read it).
+//! What a transfer produces: every intermediate representation, the final S_t, its
+//! primitives and the executor's verdict, the rewrites, and how each stage's call went.
+//!
+//! [`TransferResult`] is a public interface: `retask transfer --json` prints one per line, the
+//! evaluation and the HTML report read it, and its JSON Schema (`retask transfer
+//! --result-schema`) is committed as `examples/schemas/transfer-result.schema.json` (a test
+//! keeps the file equal to the type). Fields are added, never renamed or removed, without
+//! saying so in the commit that does it.
 
+use super::executor::Execution;
+use super::plan::Plan;
 use super::rag::RetrievedContext;
 use super::stages::target_sequence::ProductCandidate;
 use super::stages::{CoreActivity, CoreProperty, Stage, TargetSequence};
@@ -47,6 +54,16 @@ impl StageUse {
     }
 }
 
+/// One S_t with its primitives and the executor's verdict on them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Attempt {
+    /// 0 for the first S_t, n for the n-th rewrite.
+    pub round: usize,
+    pub target_sequence: TargetSequence,
+    pub plan: Plan,
+    pub execution: Execution,
+}
+
 /// The result of one variant on one task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TransferResult {
@@ -66,8 +83,23 @@ pub struct TransferResult {
     pub products: Vec<ProductCandidate>,
     /// The final target sequence S_t.
     pub target_sequence: TargetSequence,
+    /// Its decomposition into primitives.
+    pub plan: Plan,
+    /// The executor's verdict on `plan`.
+    pub execution: Execution,
+    /// The earlier S_t that failed in the executor and were rewritten, in round order.
+    pub refinements: Vec<Attempt>,
     /// Every call of this variant's chain, in order.
     pub calls: Vec<StageUse>,
     /// Seconds spent querying the retrieval databases (shared by the task's RAG variants).
     pub retrieval_seconds: f64,
+    /// Seconds spent in the executor, all rounds.
+    pub executor_seconds: f64,
+}
+
+impl TransferResult {
+    /// The JSON Schema of a result as `retask transfer --json` prints it.
+    pub fn json_schema() -> serde_json::Value {
+        schemars::schema_for!(TransferResult).to_value()
+    }
 }

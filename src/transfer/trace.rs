@@ -24,6 +24,9 @@ pub struct CallRecord {
     /// The rendered prompt: the system and user messages.
     #[schemars(with = "Vec<MessageSchema>")]
     pub messages: Vec<Message>,
+    /// The JSON Schema the output was decoded under (with `retask generate --json-schema`
+    /// and the messages, the call can be replayed).
+    pub schema: Value,
     /// The raw text the model produced.
     pub output: String,
     /// The parsed document, when the output parsed.
@@ -63,6 +66,7 @@ impl CallRecord {
         stage: Stage,
         round: usize,
         messages: Vec<Message>,
+        schema: Value,
         model: &str,
         batch: usize,
     ) -> CallRecord {
@@ -74,6 +78,7 @@ impl CallRecord {
             variants: Vec::new(),
             model: model.to_owned(),
             messages,
+            schema,
             output: generation.text.clone(),
             parsed: None,
             error: None,

@@ -180,11 +180,19 @@ fn a_ham_sandwich_executes() {
     let execution = execute(
         &scene,
         &plan(&[
-            &["move(drawer_1)", "interact(drawer_1, open)", "take(knife_1)"],
+            &[
+                "move(drawer_1)",
+                "interact(drawer_1, open)",
+                "take(knife_1)",
+            ],
             &["move(bread_1)", "interact(bread_1, slice)"],
             &["move(fridge_1)", "interact(fridge_1, open)", "take(ham_1)"],
             &["move(bread_1)", "drop(ham_1, on, bread_1)"],
-            &["take(bread_1)", "move(plate_1)", "drop(bread_1, on, plate_1)"],
+            &[
+                "take(bread_1)",
+                "move(plate_1)",
+                "drop(bread_1, on, plate_1)",
+            ],
         ]),
     );
     assert_clean(&execution);
@@ -206,8 +214,7 @@ fn dough_is_made_in_its_bowl_and_used_by_later_steps() {
         &["take(batter)"],
     ]);
     plan.steps[0].makes =
-        serde_json::from_value(json!([{"id": "dough", "name": "dough", "in": "bowl_1"}]))
-            .unwrap();
+        serde_json::from_value(json!([{"id": "dough", "name": "dough", "in": "bowl_1"}])).unwrap();
     plan.steps[2].makes =
         serde_json::from_value(json!([{"id": "batter", "name": "batter"}])).unwrap();
     let execution = execute(&scene, &plan);
@@ -285,7 +292,12 @@ const FAILURES: &[Case] = &[
     },
     Case {
         name: "take with both hands full",
-        steps: &[&["move(counter_1)", "take(bread_1)", "take(bowl_1)", "take(oil_1)"]],
+        steps: &[&[
+            "move(counter_1)",
+            "take(bread_1)",
+            "take(bowl_1)",
+            "take(oil_1)",
+        ]],
         kind: FindingKind::UnmetPrecondition,
         step: 1,
         primitive: 4,
@@ -301,7 +313,10 @@ const FAILURES: &[Case] = &[
     },
     Case {
         name: "drop onto something out of reach",
-        steps: &[&["move(bread_1)", "take(bread_1)"], &["drop(bread_1, on, plate_1)"]],
+        steps: &[
+            &["move(bread_1)", "take(bread_1)"],
+            &["drop(bread_1, on, plate_1)"],
+        ],
         kind: FindingKind::UnmetPrecondition,
         step: 2,
         primitive: 1,
@@ -322,11 +337,16 @@ const FAILURES: &[Case] = &[
     },
     Case {
         name: "drop into something without an inside",
-        steps: &[&["move(bread_1)", "take(bread_1)", "drop(bread_1, in, counter_1)"]],
+        steps: &[&[
+            "move(bread_1)",
+            "take(bread_1)",
+            "drop(bread_1, in, counter_1)",
+        ]],
         kind: FindingKind::Affordance,
         step: 1,
         primitive: 3,
-        message: "counter_1 (counter) has no inside to put things in; use drop(bread_1, on, counter_1)",
+        message:
+            "counter_1 (counter) has no inside to put things in; use drop(bread_1, on, counter_1)",
     },
     Case {
         name: "drop into itself",
@@ -489,7 +509,11 @@ const FAILURES: &[Case] = &[
     },
     Case {
         name: "fill away from the sink",
-        steps: &[&["move(kettle_1)", "take(kettle_1)", "interact(kettle_1, fill)"]],
+        steps: &[&[
+            "move(kettle_1)",
+            "take(kettle_1)",
+            "interact(kettle_1, fill)",
+        ]],
         kind: FindingKind::UnmetPrecondition,
         step: 1,
         primitive: 3,
@@ -685,7 +709,10 @@ fn a_missing_tool_heat_or_water_in_the_scene_is_an_affordance_failure() {
             "interact(carrot, boil)",
             "nothing in this scene can boil carrot",
         ),
-        ("interact(bowl, fill)", "this scene has no sink, tap or water"),
+        (
+            "interact(bowl, fill)",
+            "this scene has no sink, tap or water",
+        ),
     ] {
         let execution = execute(&scene, &plan(&[&["move(table)", primitive]]));
         let first = execution.first_failure().unwrap();
@@ -702,8 +729,16 @@ fn effects_that_already_hold_are_warnings_not_failures() {
         &plan(&[
             &["move(counter_1)", "move(bread_1)"],
             &["interact(stove_1, switch_off)"],
-            &["drop(bread_1, on, counter_1)", "take(bread_1)", "take(bread_1)"],
-            &["move(fridge_1)", "interact(fridge_1, open)", "interact(fridge_1, open)"],
+            &[
+                "drop(bread_1, on, counter_1)",
+                "take(bread_1)",
+                "take(bread_1)",
+            ],
+            &[
+                "move(fridge_1)",
+                "interact(fridge_1, open)",
+                "interact(fridge_1, open)",
+            ],
             &["move(bread_1)"],
         ]),
     );
@@ -725,7 +760,10 @@ fn effects_that_already_hold_are_warnings_not_failures() {
             (at(2, 0), "bread_1 is already on counter_1"),
             (at(2, 2), "you are already holding bread_1"),
             (at(3, 2), "fridge_1 is already open"),
-            (at(4, 0), "bread_1 is already in your hands; no need to move to it"),
+            (
+                at(4, 0),
+                "bread_1 is already in your hands; no need to move to it"
+            ),
         ]
     );
     assert!(execution
@@ -771,7 +809,10 @@ fn execution_continues_after_a_failure_and_counts_executable_steps() {
     );
     let text = execution.to_string();
     assert!(text.starts_with("executable: 2 of 4 steps"), "{text}");
-    assert!(text.contains("[unmet precondition] step 3, primitive 1"), "{text}");
+    assert!(
+        text.contains("[unmet precondition] step 3, primitive 1"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -797,7 +838,10 @@ fn products_that_cannot_be_made_are_findings_of_their_step() {
     assert_eq!(findings.len(), 4, "{execution}");
     assert_eq!(findings[0].0, FindingKind::UnmetPrecondition);
     assert_eq!(findings[0].1.primitive, Some(0));
-    assert!(findings[0].2.contains("sauce is made by step 2"), "{execution}");
+    assert!(
+        findings[0].2.contains("sauce is made by step 2"),
+        "{execution}"
+    );
     assert_eq!(
         (findings[1].0, findings[1].1),
         (FindingKind::InvalidProduct, start(2))
@@ -817,7 +861,11 @@ fn products_that_cannot_be_made_are_findings_of_their_step() {
     assert_eq!(last.objects["egg_1"].name, "egg");
     assert_eq!(last.objects["gravy"].place, Place::Free);
     assert_eq!(
-        execution.steps.iter().map(|s| s.executable).collect::<Vec<_>>(),
+        execution
+            .steps
+            .iter()
+            .map(|s| s.executable)
+            .collect::<Vec<_>>(),
         [false, true, false, false]
     );
 }
@@ -859,8 +907,16 @@ fn hand_written_scenes_without_categories_or_known_names_still_execute() {
 fn the_trace_replays_to_the_recorded_agent_and_serialises() {
     let scene = kitchen();
     let plan = plan(&[
-        &["move(drawer_1)", "interact(drawer_1, open)", "take(knife_1)"],
-        &["move(tomato_1)", "interact(tomato_1, dice)", "interact(tomato_1, fry)"],
+        &[
+            "move(drawer_1)",
+            "interact(drawer_1, open)",
+            "take(knife_1)",
+        ],
+        &[
+            "move(tomato_1)",
+            "interact(tomato_1, dice)",
+            "interact(tomato_1, fry)",
+        ],
     ]);
     let execution = execute(&scene, &plan);
     let replayed = execution.replay();
@@ -893,7 +949,11 @@ fn a_simulation_runs_step_by_step_like_execute() {
     let scene = kitchen();
     let plan = plan(&[
         &["move(fridge_1)", "interact(fridge_1, open)", "take(milk_1)"],
-        &["interact(milk_1, open)", "move(bowl_1)", "interact(milk_1, pour)"],
+        &[
+            "interact(milk_1, open)",
+            "move(bowl_1)",
+            "interact(milk_1, pour)",
+        ],
     ]);
     let mut simulation = Simulation::new(&scene);
     for step in &plan.steps {

@@ -11,8 +11,22 @@ use retask::transfer::{ObjectId, Scene, SceneNode, TransferTask};
 /// Few ids, so that duplicates, cycles and collisions with products happen often.
 const IDS: &[&str] = &["a", "b", "c", "d", "e", "fridge_1", "knife_1", ""];
 const NAMES: &[&str] = &[
-    "fridge", "knife", "egg", "stove", "frying pan", "bowl", "counter", "drawer", "sink",
-    "kettle", "salt", "jar", "blender", "towel", "water", "mystery thing",
+    "fridge",
+    "knife",
+    "egg",
+    "stove",
+    "frying pan",
+    "bowl",
+    "counter",
+    "drawer",
+    "sink",
+    "kettle",
+    "salt",
+    "jar",
+    "blender",
+    "towel",
+    "water",
+    "mystery thing",
 ];
 const STATES: &[&str] = &["open", "closed", "on", "off", "packaged", "raw", "lit", ""];
 /// Product ids: new ones, one that is also a scene id, an empty one.
@@ -134,7 +148,10 @@ fn check_world(world: &WorldState) -> Result<(), TestCaseError> {
             prop_assert_eq!(world.agent.hands.get(hand), Some(id), "{} is held", id);
         }
         if let Some(carrier) = object.place.carrier() {
-            prop_assert!(world.objects.contains_key(carrier), "{id} on unknown {carrier}");
+            prop_assert!(
+                world.objects.contains_key(carrier),
+                "{id} on unknown {carrier}"
+            );
         }
         let chain = world.carriers(id);
         prop_assert!(chain.len() < world.objects.len().max(1), "{id}: cycle");

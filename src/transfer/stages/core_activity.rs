@@ -30,24 +30,54 @@ impl std::fmt::Display for CoreActivity {
 /// The longest verb (in letters) the schema allows.
 const MAX_VERB_LEN: usize = 16;
 
-/// The words the noun may be: the [`name_words`] of G, or, for a source scene without
-/// objects, the words of S of three letters or more (lower case, first-seen order).
+/// The words the noun may be: the [`name_words`] of G that S mentions (each word of a name
+/// appears in S, as it is or with a plural ending: `potato` for "Peel potatoes"), since the
+/// core activity is what S is about; all of G's name words when S mentions none of them; the
+/// words of S of three letters or more for a source scene without objects. Lower case,
+/// first-seen order.
 pub fn noun_candidates(source: &Scene, sequence: &[String]) -> Vec<String> {
+    let said = words_of(sequence);
     let words = name_words(source);
+    let mentioned: Vec<String> = words
+        .iter()
+        .filter(|name| {
+            name.split_whitespace()
+                .all(|w| said.iter().any(|s| is_form_of(s, w)))
+        })
+        .cloned()
+        .collect();
+    if !mentioned.is_empty() {
+        return mentioned;
+    }
     if !words.is_empty() {
         return words;
     }
+    said.into_iter()
+        .filter(|w| w.chars().filter(|c| c.is_alphabetic()).count() >= 3)
+        .collect()
+}
+
+/// The distinct lower-case words of S, in order.
+fn words_of(sequence: &[String]) -> Vec<String> {
     let mut words: Vec<String> = Vec::new();
     for step in sequence {
         for word in step.to_lowercase().split(|c: char| !c.is_alphanumeric()) {
-            if word.chars().filter(|c| c.is_alphabetic()).count() >= 3
-                && !words.iter().any(|w| w == word)
-            {
+            if !word.is_empty() && !words.iter().any(|w| w == word) {
                 words.push(word.to_owned());
             }
         }
     }
     words
+}
+
+/// True when `said` is `word` or an English plural of it (`potatoes`, `berries`, `knives`).
+fn is_form_of(said: &str, word: &str) -> bool {
+    said == word
+        || said.strip_suffix('s') == Some(word)
+        || said.strip_suffix("es") == Some(word)
+        || (word.ends_with('y') && said.strip_suffix("ies") == word.strip_suffix('y'))
+        || (word.ends_with("fe") && said.strip_suffix("ves") == word.strip_suffix("fe"))
+        || (word.ends_with('f') && said.strip_suffix("ves") == word.strip_suffix('f'))
 }
 
 /// Φc's schema: [`CoreActivity`] with the verb one lower-case word and the noun one of
@@ -77,6 +107,7 @@ mod tests {
             }],
             edges: vec![],
         };
+        // S mentions none of the names: every word of G.
         let nouns = noun_candidates(&scene, &[]);
         let schema = schema(&nouns).unwrap();
         crate::engine::json::check_supported(&schema).unwrap();
@@ -85,6 +116,8 @@ mod tests {
             serde_json::json!(["frying pan", "frying", "pan"])
         );
         assert!(schema["properties"]["verb"]["pattern"].is_string());
+        let mentioned = noun_candidates(&scene, &["Heat the pans".into()]);
+        assert_eq!(mentioned, ["pan"]);
         let from_s = noun_candidates(&Scene::default(), &["Fry an egg, then eat it".into()]);
         assert_eq!(from_s, ["fry", "egg", "then", "eat"]);
         assert!(super::schema(&[]).is_none());

@@ -16,6 +16,7 @@
 pub mod common_property;
 pub mod core_activity;
 pub mod core_property;
+pub mod decompose;
 pub mod target_property;
 pub mod target_sequence;
 

@@ -113,9 +113,33 @@ impl TargetSequence {
     pub fn listing(&self) -> String {
         self.performed()
             .enumerate()
-            .map(|(i, s)| format!("{}. {} [{}]", i + 1, s.text, s.objects.join(", ")))
+            .map(|(i, s)| {
+                if s.objects.is_empty() {
+                    format!("{}. {}", i + 1, s.text)
+                } else {
+                    format!("{}. {} [{}]", i + 1, s.text, s.objects.join(", "))
+                }
+            })
             .collect::<Vec<_>>()
             .join("\n")
+    }
+
+    /// A sequence given as plain step texts (e.g. by hand, for `retask decompose`): every
+    /// step kept, objects unknown.
+    pub fn from_texts(steps: &[String]) -> TargetSequence {
+        TargetSequence {
+            steps: steps
+                .iter()
+                .enumerate()
+                .map(|(i, text)| TargetStep {
+                    source: Some(i),
+                    decision: Decision::Keep,
+                    text: one_line(text),
+                    objects: Vec::new(),
+                    makes: Vec::new(),
+                })
+                .collect(),
+        }
     }
 }
 
@@ -156,7 +180,7 @@ pub fn product_candidates(source: &Scene, target: &Scene) -> Vec<ProductCandidat
 /// Most steps Φts may add.
 pub const MAX_ADDED: usize = 2;
 /// Most objects per target step.
-pub const MAX_OBJECTS: usize = 5;
+pub const MAX_OBJECTS: usize = 4;
 /// Longest target step text, in characters.
 pub const MAX_TEXT_LEN: usize = 96;
 
@@ -167,8 +191,12 @@ pub fn schema(source: &[String], ids: &[String]) -> Value {
     let base = super::definition(&schema, "TargetStepDoc");
     let objects = || {
         let mut objects = json!({"type": "array", "items": {"type": "string"}});
-        restrict_enum(&mut objects, "/items", ids.iter().cloned()).expect("ids are not empty");
-        set_item_bounds(&mut objects, "", Some(1), Some(MAX_OBJECTS)).expect("bounds");
+        if restrict_enum(&mut objects, "/items", ids.iter().cloned()).is_ok() {
+            set_item_bounds(&mut objects, "", Some(1), Some(MAX_OBJECTS)).expect("bounds");
+        } else {
+            // No ids at all (a task that failed validation): no object can be named.
+            set_item_bounds(&mut objects, "", Some(0), Some(0)).expect("bounds");
+        }
         objects
     };
     let branch = |step: Value, decision: Decision, text: Option<Value>, with_objects: bool| {
@@ -281,7 +309,14 @@ pub fn from_doc(
         source: source_index,
         decision: doc.decision,
         text: doc.text.map(|t| one_line(&t)).unwrap_or_default(),
-        objects: doc.objects,
+        // The grammar cannot say "distinct" (no `uniqueItems`); a repeat says nothing new.
+        objects: doc
+            .objects
+            .iter()
+            .enumerate()
+            .filter(|(i, id)| !doc.objects[..*i].contains(id))
+            .map(|(_, id)| id.clone())
+            .collect(),
         makes: Vec::new(),
     };
     while let Some(a) = added.next_if(|a| a.step == 0) {

@@ -4,4 +4,5 @@
 pub mod data;
 pub mod embed;
 pub mod models;
+pub mod retrieval;
 pub mod store;
