@@ -4,7 +4,9 @@
 pub mod bench;
 pub mod common;
 pub mod data;
+pub mod decompose;
 pub mod generate;
 pub mod index;
 pub mod models;
 pub mod serve;
+pub mod transfer;

@@ -5,4 +5,5 @@ pub mod data;
 pub mod embed;
 pub mod http;
 pub mod models;
+pub mod retrieval;
 pub mod store;
