@@ -1,0 +1,89 @@
+//! How large and how fast a report of a full-size run is: file size, seconds to write it, and
+//! in headless Chromium the time to first contentful paint, to the script's first render, to
+//! filter the list to failures and to open a transfer view.
+//!
+//!     RETASK_REPORT_RUN=DIR [RETASK_REPORT_RECORDS=3000] cargo bench --bench report
+//!
+//! DIR is an evaluation run (`retask eval --out DIR`). When it has fewer records than asked
+//! for, its records are repeated (each keeps its pair, so every transfer view is a real one)
+//! until there are RETASK_REPORT_RECORDS of them: the size of the paper's 600 pairs × 5
+//! variants by default. The summary tables are the run's own.
+
+#[path = "../tests/it/support/browser.rs"]
+#[allow(dead_code)]
+mod browser;
+
+use browser::Browser;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+fn main() {
+    let Some(run) = std::env::var_os("RETASK_REPORT_RUN").map(PathBuf::from) else {
+        eprintln!("set RETASK_REPORT_RUN to an evaluation run directory (retask eval --out DIR)");
+        return;
+    };
+    let wanted: usize = std::env::var("RETASK_REPORT_RECORDS")
+        .ok()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(3000);
+    let lines: Vec<String> = std::fs::read_to_string(run.join("results.jsonl"))
+        .expect("results.jsonl")
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(str::to_owned)
+        .collect();
+    assert!(!lines.is_empty(), "{} has no records", run.display());
+    let dir = tempfile::tempdir().unwrap();
+    let mut out = std::fs::File::create(dir.path().join("results.jsonl")).unwrap();
+    for line in lines.iter().cycle().take(wanted.max(lines.len())) {
+        writeln!(out, "{line}").unwrap();
+    }
+    drop(out);
+    std::fs::copy(run.join("summary.json"), dir.path().join("summary.json")).unwrap();
+
+    let data_dir = retask::data::resolve_data_dir(None).expect("dataset directory");
+    let dataset = retask::data::Dataset::load(&data_dir).expect("dataset");
+    let start = Instant::now();
+    let html = retask::report::run_html(dir.path(), &dataset).expect("report");
+    let page = dir.path().join("report.html");
+    retask::report::write_html(&page, &html).unwrap();
+    let write_seconds = start.elapsed().as_secs_f64();
+
+    let Some(mut browser) = Browser::launch(1366, 900) else {
+        return;
+    };
+    let load = browser.open(&page, "");
+    let paint = browser.eval(
+        "(performance.getEntriesByName('first-contentful-paint')[0] || {startTime: null}).startTime",
+    );
+    let rendered = browser.eval("performance.getEntriesByName('retask-rendered')[0].startTime");
+    let filter_ms = browser.eval(
+        "(() => { const t = performance.now(); const s = document.getElementById('f-success'); \
+         s.value = 'failure'; s.dispatchEvent(new Event('input')); \
+         document.body.offsetHeight; return performance.now() - t; })()",
+    );
+    let sort_ms = browser.eval(
+        "(() => { const t = performance.now(); \
+         document.querySelector('#pairs th[data-key=pair] button').click(); \
+         document.body.offsetHeight; return performance.now() - t; })()",
+    );
+    let last = lines.len().min(wanted).max(1) - 1;
+    let open_ms = browser.eval(&format!(
+        "new Promise(done => {{ const t = performance.now(); location.hash = '#t/{last}'; \
+         requestAnimationFrame(() => done(performance.now() - t)); }})"
+    ));
+    let records = wanted.max(lines.len());
+    println!("| records | file (MiB) | write (s) | load event (s) | first paint (ms) | list rendered (ms) | filter (ms) | sort (ms) | open a transfer (ms) |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!(
+        "| {records} | {:.1} | {write_seconds:.2} | {:.2} | {paint} | {rendered} | {:.0} | {:.0} | {:.0} |",
+        html.len() as f64 / (1 << 20) as f64,
+        load.as_secs_f64(),
+        filter_ms.as_f64().unwrap_or(f64::NAN),
+        sort_ms.as_f64().unwrap_or(f64::NAN),
+        open_ms.as_f64().unwrap_or(f64::NAN),
+    );
+    let errors = browser.errors();
+    assert!(errors.is_empty(), "console errors: {errors:?}");
+}
