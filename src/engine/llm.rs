@@ -157,6 +157,19 @@ pub trait TextGenerator {
         on_text(&generation.text);
         Ok(generation)
     }
+    /// The most tokens (prompt plus generated) one sequence may hold, when the backend knows.
+    fn context_length(&self) -> Option<usize> {
+        None
+    }
+    /// How many tokens `prompt` becomes for this model (chat template applied), when the
+    /// backend can tell without running it. Callers use it to refuse a prompt that cannot fit
+    /// before spending time on the calls before it.
+    fn count_prompt_tokens(&self, _prompt: &Prompt) -> Result<Option<usize>> {
+        Ok(None)
+    }
+    /// A hint from a caller that interleaves `conversations` prompts sharing prefixes: keep at
+    /// least that many cached prefixes alive. A no-op for backends without such a cache.
+    fn reserve_prefix_cache(&mut self, _conversations: usize) {}
 }
 
 /// Options for loading a model.
@@ -324,8 +337,12 @@ impl Llm {
             .collect())
     }
 
-    /// Takes the cache sharing the longest prefix with `tokens` (leaving at least one token to
-    /// run, since the last prompt position's logits are needed), or a new one.
+    /// A cache for `tokens`: a copy of the shared part of the cached prefix sharing the most
+    /// tokens with it (leaving at least one token to run, since the last prompt position's
+    /// logits are needed), or a new one. The entry stays in the store, so several sequences
+    /// of one batch that share a prefix (the calls of one conversation) all start from it: a
+    /// copy is a memory copy, recomputing the prefix a forward pass over it. A failed copy
+    /// (out of memory) falls back to a new cache.
     pub(crate) fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
         let best = self
             .prefixes
@@ -333,36 +350,54 @@ impl Llm {
             .enumerate()
             .map(|(i, p)| (i, common_prefix(&p.tokens, tokens).min(tokens.len() - 1)))
             .max_by_key(|&(_, n)| n);
-        match best {
-            Some((i, n)) if n > 0 => {
-                let mut cache = self.prefixes.swap_remove(i).cache;
-                cache.truncate(n);
-                (cache, n)
+        if let Some((i, n)) = best.filter(|&(_, n)| n > 0) {
+            self.clock += 1;
+            let entry = &mut self.prefixes[i];
+            entry.last_used = self.clock;
+            if let Ok(cache) = entry.cache.try_clone_prefix(n) {
+                return (cache, n);
             }
-            _ => (self.model.new_cache(), 0),
         }
+        (self.model.new_cache(), 0)
     }
 
+    /// Stores a finished sequence's cache. When the store is full, the entry to drop is the
+    /// least recently used one among those that share at least half of their tokens with
+    /// another entry (dropping it loses only its tail: the shared part stays reusable), or
+    /// plain least recently used when none does. So callers that interleave several
+    /// conversations, each making many calls on one long prefix, keep every conversation's
+    /// prefix as long as there is room for one entry per conversation.
     pub(crate) fn checkin_cache(&mut self, tokens: Vec<u32>, cache: KvCache) {
         if self.prefix_capacity == 0 {
             return;
         }
         self.clock += 1;
-        if self.prefixes.len() >= self.prefix_capacity {
-            let oldest = self
-                .prefixes
-                .iter()
-                .enumerate()
-                .min_by_key(|(_, p)| p.last_used)
-                .map(|(i, _)| i)
-                .expect("non-empty");
-            self.prefixes.swap_remove(oldest);
-        }
         self.prefixes.push(CachedPrefix {
             tokens,
             cache,
             last_used: self.clock,
         });
+        while self.prefixes.len() > self.prefix_capacity {
+            let redundant = |i: usize| {
+                let own = &self.prefixes[i].tokens;
+                self.prefixes
+                    .iter()
+                    .enumerate()
+                    .any(|(j, p)| j != i && 2 * common_prefix(own, &p.tokens) >= own.len())
+            };
+            let candidates: Vec<usize> =
+                (0..self.prefixes.len()).filter(|&i| redundant(i)).collect();
+            let pool: Vec<usize> = if candidates.is_empty() {
+                (0..self.prefixes.len()).collect()
+            } else {
+                candidates
+            };
+            let victim = pool
+                .into_iter()
+                .min_by_key(|&i| self.prefixes[i].last_used)
+                .expect("non-empty");
+            self.prefixes.swap_remove(victim);
+        }
     }
 
     /// A decode session on this model: sequences can join while others run, and each
@@ -398,6 +433,18 @@ impl TextGenerator for Llm {
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation> {
         Llm::generate_streaming(self, request, on_text)
+    }
+
+    fn context_length(&self) -> Option<usize> {
+        Some(self.model.info().context_length)
+    }
+
+    fn count_prompt_tokens(&self, prompt: &Prompt) -> Result<Option<usize>> {
+        self.prompt_tokens(prompt).map(|t| Some(t.len()))
+    }
+
+    fn reserve_prefix_cache(&mut self, conversations: usize) {
+        self.prefix_capacity = self.prefix_capacity.max(conversations);
     }
 }
 
