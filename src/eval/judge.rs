@@ -1,0 +1,233 @@
+//! The rule judge, in place of the paper's human raters, who accepted a transfer that (1) uses
+//! available objects and (2) follows an appropriate procedure for the core activity:
+//!
+//! - **grounded** — every object S_t uses exists in G_t or is made by an earlier step: each
+//!   performed step's object ids are G_t ids or products made by it or an earlier step, and
+//!   every object its *text* names (a lexicon or source-scene name, as whole words, plurals
+//!   allowed, longest first) is a G_t object, or the head of one (`pan` for `frying pan`), or a
+//!   product made so far. Φts's schema makes the ids right by construction; the text is where a
+//!   model still writes "fry the steak in the pan" into a kitchen without pan or steak.
+//! - **roles** — every required role of the task ([`crate::data::requirements`]) is filled, in
+//!   S_t, by an object its acceptable functional classes admit. An object is used by S_t when a
+//!   performed step lists its id or its text names it.
+//! - **executable** — the decomposed plan passes the executor: every step executable, at least
+//!   one step performed. The executor's failure kinds are kept for the breakdown, and
+//!   ProgPrompt's Exec (share of executable steps) beside it.
+//!
+//! Success is grounded ∧ roles ∧ executable; a procedure verdict
+//! ([`crate::eval::procedure`]) joins it only when a judge model is given. The rule baseline
+//! makes no plan and is judged on grounded ∧ roles.
+//!
+//! The judge reads substitution knowledge and task requirements; it renders no prompt.
+
+use crate::data::{Dataset, EvalPair, TaskRequirements};
+use crate::eval::record::{Criterion, ExecVerdict, RoleFill, RolesVerdict, Verdict};
+use crate::eval::text::{heads, mentions};
+use crate::transfer::executor::Execution;
+use crate::transfer::scene::Scene;
+use crate::transfer::stages::TargetSequence;
+use std::collections::{BTreeMap, BTreeSet};
+
+/// The judge of one dataset: its lexicon, substitution knowledge and requirements.
+pub struct Judge<'a> {
+    dataset: &'a Dataset,
+    /// Every object name a step text may mention: the lexicon's names.
+    vocabulary: Vec<&'a str>,
+}
+
+impl<'a> Judge<'a> {
+    pub fn new(dataset: &'a Dataset) -> Judge<'a> {
+        let mut vocabulary: Vec<&str> = dataset
+            .lexicon
+            .entries
+            .iter()
+            .map(|e| e.name.as_str())
+            .collect();
+        vocabulary.sort_unstable();
+        vocabulary.dedup();
+        Judge {
+            dataset,
+            vocabulary,
+        }
+    }
+
+    pub fn dataset(&self) -> &'a Dataset {
+        self.dataset
+    }
+
+    /// The requirements of a pair's source video, if annotated.
+    pub fn requirements(&self, pair: &EvalPair) -> Option<&'a TaskRequirements> {
+        self.dataset.requirements.get(&pair.source_video)
+    }
+
+    /// Grounded: see the module docs. `source` is the source scene (its names count as
+    /// objects a text may mention, besides the lexicon's).
+    pub fn grounded(
+        &self,
+        source: &Scene,
+        target: &Scene,
+        sequence: &TargetSequence,
+        product_names: &BTreeMap<String, String>,
+    ) -> Criterion {
+        let mut vocabulary = self.vocabulary.clone();
+        vocabulary.extend(source.nodes.iter().map(|n| n.name.as_str()));
+        vocabulary.extend(target.nodes.iter().map(|n| n.name.as_str()));
+        vocabulary.sort_unstable();
+        vocabulary.dedup();
+        let mut made: BTreeSet<&str> = BTreeSet::new();
+        let mut problems = Vec::new();
+        for (k, step) in sequence.performed().enumerate() {
+            made.extend(step.makes.iter().map(String::as_str));
+            for id in &step.objects {
+                if target.node(id).is_none() && !made.contains(id.as_str()) {
+                    problems.push(format!(
+                        "step {} uses `{id}`, which is neither an object of G_t nor made by \
+                         this or an earlier step",
+                        k + 1
+                    ));
+                }
+            }
+            let listed: Vec<&str> = step
+                .objects
+                .iter()
+                .filter_map(|id| target.node(id).map(|n| n.name.as_str()))
+                .collect();
+            for name in mentions(&step.text, &vocabulary) {
+                let in_target = target.nodes.iter().any(|n| heads(name, &n.name));
+                let is_product = made
+                    .iter()
+                    .filter_map(|id| product_names.get(*id))
+                    .any(|p| heads(name, p) || heads(p, name));
+                let is_listed = listed.iter().any(|n| heads(name, n));
+                if !(in_target || is_product || is_listed) {
+                    problems.push(format!(
+                        "step {} (\"{}\") names `{name}`, which G_t does not have",
+                        k + 1,
+                        step.text
+                    ));
+                }
+            }
+        }
+        Criterion::from_problems(problems)
+    }
+
+    /// The names of the G_t objects S_t uses: listed by id in a performed step, or named in
+    /// its text.
+    pub fn used_objects(target: &Scene, sequence: &TargetSequence) -> BTreeSet<String> {
+        let names: Vec<&str> = target.nodes.iter().map(|n| n.name.as_str()).collect();
+        let mut used = BTreeSet::new();
+        for step in sequence.performed() {
+            for id in &step.objects {
+                if let Some(node) = target.node(id) {
+                    used.insert(node.name.clone());
+                }
+            }
+            for name in mentions(&step.text, &names) {
+                used.insert(name.to_owned());
+            }
+        }
+        used
+    }
+
+    /// Roles: see the module docs.
+    pub fn roles(
+        &self,
+        requirements: &TaskRequirements,
+        pair: &EvalPair,
+        used: &BTreeSet<String>,
+    ) -> RolesVerdict {
+        let roles: Vec<RoleFill> = requirements
+            .roles
+            .iter()
+            .map(|role| {
+                let candidates: Vec<String> = role
+                    .candidates(
+                        &pair.target_scene,
+                        &self.dataset.lexicon,
+                        &self.dataset.substitutions,
+                    )
+                    .into_iter()
+                    .map(str::to_owned)
+                    .collect();
+                RoleFill {
+                    role: role.role.clone(),
+                    filled_by: candidates.iter().find(|c| used.contains(*c)).cloned(),
+                    candidates,
+                }
+            })
+            .collect();
+        RolesVerdict {
+            pass: roles.iter().all(|r| r.filled_by.is_some()),
+            roles,
+        }
+    }
+
+    /// Executable: see the module docs.
+    pub fn executable(execution: &Execution) -> ExecVerdict {
+        let mut failure_kinds: BTreeMap<String, usize> = BTreeMap::new();
+        for finding in execution.failures() {
+            *failure_kinds
+                .entry(kind_name(&finding.kind))
+                .or_default() += 1;
+        }
+        ExecVerdict {
+            pass: execution.executable && !execution.steps.is_empty(),
+            exec_share: execution.executable_share(),
+            failure_kinds,
+            first_failure: execution.first_failure().map(|f| f.to_string()),
+        }
+    }
+
+    /// Every rule criterion of one S_t. `execution` is `None` for the baseline.
+    pub fn judge(
+        &self,
+        pair: &EvalPair,
+        requirements: &TaskRequirements,
+        source: &Scene,
+        target: &Scene,
+        sequence: &TargetSequence,
+        product_names: &BTreeMap<String, String>,
+        execution: Option<&Execution>,
+    ) -> Verdict {
+        let grounded = self.grounded(source, target, sequence, product_names);
+        let used = Judge::used_objects(target, sequence);
+        let roles = self.roles(requirements, pair, &used);
+        let executable = execution.map(Judge::executable);
+        let success =
+            grounded.pass && roles.pass && executable.as_ref().is_none_or(|e| e.pass);
+        Verdict {
+            grounded,
+            roles,
+            executable,
+            procedure: None,
+            success,
+        }
+    }
+}
+
+/// The snake_case name of a finding kind, as in the executor's JSON.
+fn kind_name(kind: &crate::transfer::executor::FindingKind) -> String {
+    serde_json::to_value(kind)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_else(|| kind.as_str().replace(' ', "_"))
+}
+
+/// The verdict of a transfer that produced no S_t: every criterion failed with `why`.
+pub fn failed_verdict(why: &str, with_plan: bool) -> Verdict {
+    Verdict {
+        grounded: Criterion::from_problems(vec![why.to_owned()]),
+        roles: RolesVerdict {
+            pass: false,
+            roles: Vec::new(),
+        },
+        executable: with_plan.then(|| ExecVerdict {
+            pass: false,
+            exec_share: None,
+            failure_kinds: BTreeMap::new(),
+            first_failure: Some(why.to_owned()),
+        }),
+        procedure: None,
+        success: false,
+    }
+}

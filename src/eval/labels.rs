@@ -1,0 +1,135 @@
+//! Hand labels and the judges' agreement with them.
+//!
+//! A label file (`results/labels/*.jsonl`) holds one [`HandLabel`] a line: the record's key,
+//! the labeller's success / failure and why, written by a person reading the transfer (see
+//! `results/labels/GUIDELINE.md`). [`agreement`] compares a judge's verdicts with the labels
+//! of the records it judged: accuracy and Cohen's κ.
+
+use crate::eval::error::EvalError;
+use crate::eval::record::{EvalRecord, RecordKey};
+use crate::eval::summary::Agreement;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// One hand label.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HandLabel {
+    pub key: RecordKey,
+    /// The labeller's verdict: the transfer uses available objects and follows an appropriate
+    /// procedure for the activity.
+    pub success: bool,
+    /// The criterion that failed first (`grounded`, `roles`, `executable`, `procedure`), or
+    /// `none` for a success.
+    pub failed: String,
+    /// One sentence: why.
+    pub reason: String,
+}
+
+/// Reads every label file (`*.jsonl`) in `dir`; a missing directory has none.
+pub fn read_labels(dir: &Path) -> Result<Vec<HandLabel>, EvalError> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(Vec::new());
+    };
+    let mut files: Vec<_> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jsonl"))
+        .collect();
+    files.sort();
+    let mut labels = Vec::new();
+    for path in files {
+        let text = std::fs::read_to_string(&path).map_err(EvalError::io(&path))?;
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            labels.push(serde_json::from_str(line).map_err(|e| EvalError::Parse {
+                path: path.clone(),
+                line: i + 1,
+                message: format!("not a hand label ({e}); see results/labels/GUIDELINE.md"),
+            })?);
+        }
+    }
+    Ok(labels)
+}
+
+/// Cohen's κ from a confusion of (judge, label): tp, fp, fn, tn. `None` when chance agreement
+/// is total (both sides constant and equal).
+pub fn cohen_kappa(confusion: [usize; 4]) -> Option<f64> {
+    let [tp, fp, fn_, tn] = confusion.map(|c| c as f64);
+    let n = tp + fp + fn_ + tn;
+    if n == 0.0 {
+        return None;
+    }
+    let po = (tp + tn) / n;
+    let pe = ((tp + fp) * (tp + fn_) + (fn_ + tn) * (fp + tn)) / (n * n);
+    (pe < 1.0).then(|| (po - pe) / (1.0 - pe))
+}
+
+/// How a judge's verdicts agree with the labels of the records it judged. `verdict` gives the
+/// judge's success for a record, `None` where it gave none.
+pub fn agreement(
+    judge: &str,
+    records: &[EvalRecord],
+    labels: &[HandLabel],
+    verdict: impl Fn(&EvalRecord) -> Option<bool>,
+) -> Option<Agreement> {
+    let by_key: BTreeMap<&RecordKey, &EvalRecord> = records.iter().map(|r| (&r.key, r)).collect();
+    let mut confusion = [0usize; 4];
+    for label in labels {
+        let Some(judged) = by_key.get(&label.key).and_then(|r| verdict(r)) else {
+            continue;
+        };
+        let cell = match (judged, label.success) {
+            (true, true) => 0,
+            (true, false) => 1,
+            (false, true) => 2,
+            (false, false) => 3,
+        };
+        confusion[cell] += 1;
+    }
+    let n: usize = confusion.iter().sum();
+    (n > 0).then(|| Agreement {
+        judge: judge.to_owned(),
+        n,
+        accuracy: (confusion[0] + confusion[3]) as f64 / n as f64,
+        cohen_kappa: cohen_kappa(confusion),
+        confusion,
+    })
+}
+
+/// The rule judge's and (when present) the procedure judge's agreement.
+pub fn agreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Agreement> {
+    let mut out = Vec::new();
+    out.extend(agreement("rule judge (success)", records, labels, |r| {
+        Some(r.verdict.success)
+    }));
+    out.extend(agreement(
+        "rule judge without executable",
+        records,
+        labels,
+        |r| Some(r.verdict.grounded.pass && r.verdict.roles.pass),
+    ));
+    out.extend(agreement("procedure judge (LLM)", records, labels, |r| {
+        r.verdict.procedure.as_ref().map(|p| p.pass)
+    }));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kappa_is_one_for_perfect_agreement_and_zero_for_chance() {
+        assert_eq!(cohen_kappa([5, 0, 0, 5]), Some(1.0));
+        // Judge always says success, labels half and half: agreement is chance.
+        assert_eq!(cohen_kappa([5, 5, 0, 0]), Some(0.0));
+        assert_eq!(cohen_kappa([10, 0, 0, 0]), None);
+        let k = cohen_kappa([20, 5, 10, 15]).unwrap();
+        assert!((k - 0.4).abs() < 1e-9, "{k}");
+    }
+}

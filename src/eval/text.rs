@@ -1,0 +1,198 @@
+//! Words for judging: lower-case word lists, a small English lemmatiser (plural nouns,
+//! `-ing` / `-ed` / `-s` verbs) and whole-word mentions of object names in step texts.
+
+/// The lower-case alphanumeric words of `text`, in order.
+pub fn words(text: &str) -> Vec<String> {
+    text.to_lowercase()
+        .split(|c: char| !c.is_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .map(str::to_owned)
+        .collect()
+}
+
+/// The singular of an English noun, for comparison: `potatoes` → `potato`, `berries` →
+/// `berry`, `knives` → `knife`, `dishes` → `dish`, `eggs` → `egg`; words of three letters or
+/// fewer and words in `ss` are left alone.
+pub fn noun_lemma(word: &str) -> String {
+    let w = word.to_lowercase();
+    if w.len() <= 3 || w.ends_with("ss") {
+        return w;
+    }
+    if let Some(stem) = w.strip_suffix("ies") {
+        return format!("{stem}y");
+    }
+    if let Some(stem) = w.strip_suffix("ives") {
+        return format!("{stem}ife");
+    }
+    if let Some(stem) = w.strip_suffix("oes") {
+        return format!("{stem}o");
+    }
+    for ending in ["shes", "ches", "xes", "sses", "zes"] {
+        if let Some(stem) = w.strip_suffix(ending) {
+            return format!("{stem}{}", &ending[..ending.len() - 2]);
+        }
+    }
+    if let Some(stem) = w.strip_suffix('s') {
+        if !stem.ends_with('u') && !stem.ends_with('i') {
+            return stem.to_owned();
+        }
+    }
+    w
+}
+
+/// The base form of an English verb, for comparison: `frying` / `fried` / `fries` → `fry`,
+/// `cooking` / `cooked` / `cooks` → `cook`, `making` → `make`, `chopped` → `chop`. Crude (an
+/// `-e` is restored after a single consonant that follows a vowel pair it cannot see), but
+/// the same on both sides of a comparison, which is all it is used for.
+pub fn verb_lemma(word: &str) -> String {
+    let w = word.to_lowercase();
+    // A doubled final consonant (`chopp`, `stirr`) is undone, and then no `e` was lost.
+    let base = |stem: &str| -> String {
+        let b = stem.as_bytes();
+        let n = b.len();
+        if n >= 2 && b[n - 1] == b[n - 2] && !b"aeioulsz".contains(&b[n - 1]) {
+            stem[..n - 1].to_owned()
+        } else {
+            restore_e(stem)
+        }
+    };
+    if w.len() > 5 {
+        if let Some(stem) = w.strip_suffix("ing") {
+            return base(stem);
+        }
+    }
+    if w.len() > 4 {
+        if let Some(stem) = w.strip_suffix("ied") {
+            return format!("{stem}y");
+        }
+        if let Some(stem) = w.strip_suffix("ed") {
+            return base(stem);
+        }
+        if let Some(stem) = w.strip_suffix("ies") {
+            return format!("{stem}y");
+        }
+    }
+    noun_lemma(&w)
+}
+
+/// `mak` → `make`, `bak` → `bake`, `slic` → `slice`: a stem that lost its final `e`.
+fn restore_e(stem: &str) -> String {
+    let b = stem.as_bytes();
+    let vowel = |c: u8| b"aeiou".contains(&c);
+    let n = b.len();
+    let lost_e = n >= 3
+        && !vowel(b[n - 1])
+        && vowel(b[n - 2])
+        && !vowel(b[n - 3])
+        && !b"wxy".contains(&b[n - 1])
+        || stem.ends_with("ic")
+        || stem.ends_with("uc")
+        || stem.ends_with("rg")
+        || stem.ends_with("dg")
+        || stem.ends_with("as")
+        || stem.ends_with("ov");
+    let keeps = ["en", "er", "ol", "on", "om"];
+    if lost_e && !keeps.iter().any(|k| stem.ends_with(k)) {
+        format!("{stem}e")
+    } else {
+        stem.to_owned()
+    }
+}
+
+/// The names of `names` that `text` mentions as whole words (the last word of a name may be
+/// in the plural), longest names first and without overlaps: with `frying pan` and `pan`
+/// both known, "heat the frying pan" mentions only `frying pan`. Returned longest first, then
+/// in the order of `names`, without repeats.
+pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
+    let said: Vec<String> = words(text).iter().map(|w| noun_lemma(w)).collect();
+    let mut by_length: Vec<(&'a str, Vec<String>)> = names
+        .iter()
+        .map(|n| (*n, words(n).iter().map(|w| noun_lemma(w)).collect::<Vec<_>>()))
+        .filter(|(_, w)| !w.is_empty())
+        .collect();
+    by_length.sort_by(|a, b| b.1.len().cmp(&a.1.len()));
+    let mut taken = vec![false; said.len()];
+    let mut found: Vec<&'a str> = Vec::new();
+    for (name, name_words) in &by_length {
+        let k = name_words.len();
+        if k > said.len() {
+            continue;
+        }
+        for start in 0..=said.len() - k {
+            if taken[start..start + k].iter().any(|t| *t) {
+                continue;
+            }
+            if said[start..start + k] == name_words[..] {
+                taken[start..start + k].iter_mut().for_each(|t| *t = true);
+                if !found.contains(name) {
+                    found.push(name);
+                }
+            }
+        }
+    }
+    found
+}
+
+/// True when `name` is `other` or `other` ends with it as whole words (`pan` heads `frying
+/// pan`): a short mention of a longer name.
+pub fn heads(name: &str, other: &str) -> bool {
+    let a: Vec<String> = words(name).iter().map(|w| noun_lemma(w)).collect();
+    let b: Vec<String> = words(other).iter().map(|w| noun_lemma(w)).collect();
+    !a.is_empty() && a.len() <= b.len() && b[b.len() - a.len()..] == a[..]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nouns_lose_their_plural() {
+        for (plural, singular) in [
+            ("potatoes", "potato"),
+            ("berries", "berry"),
+            ("knives", "knife"),
+            ("dishes", "dish"),
+            ("eggs", "egg"),
+            ("glass", "glass"),
+            ("boxes", "box"),
+            ("pan", "pan"),
+        ] {
+            assert_eq!(noun_lemma(plural), singular, "{plural}");
+        }
+    }
+
+    #[test]
+    fn verbs_reach_their_base_form() {
+        for (form, base) in [
+            ("frying", "fry"),
+            ("fried", "fry"),
+            ("fries", "fry"),
+            ("cooking", "cook"),
+            ("cooked", "cook"),
+            ("making", "make"),
+            ("baked", "bake"),
+            ("chopped", "chop"),
+            ("slicing", "slice"),
+            ("boil", "boil"),
+            ("stirring", "stir"),
+            ("seasoned", "season"),
+            ("stirred", "stir"),
+        ] {
+            assert_eq!(verb_lemma(form), base, "{form}");
+        }
+    }
+
+    #[test]
+    fn mentions_prefer_the_longest_name_and_accept_plurals() {
+        let names = ["pan", "frying pan", "potato", "oil"];
+        assert_eq!(
+            mentions("Fry the potatoes in the frying pan", &names),
+            ["frying pan", "potato"]
+        );
+        assert_eq!(mentions("Heat oil in a pan", &names), ["pan", "oil"]);
+        assert!(mentions("Spoil nothing", &names).is_empty());
+        assert!(heads("pan", "frying pan"));
+        assert!(!heads("frying pan", "pan"));
+        assert!(!heads("pan", "saucepan"));
+    }
+}
