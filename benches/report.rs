@@ -14,7 +14,6 @@
 mod browser;
 
 use browser::Browser;
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -27,25 +26,24 @@ fn main() {
         .ok()
         .and_then(|n| n.parse().ok())
         .unwrap_or(3000);
-    let lines: Vec<String> = std::fs::read_to_string(run.join("results.jsonl"))
-        .expect("results.jsonl")
-        .lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(str::to_owned)
+    let results = run.join("results.jsonl");
+    let (records, _) = retask::eval::results::read_records(&results).expect("results.jsonl");
+    assert!(!records.is_empty(), "{} has no records", run.display());
+    let summary = retask::report::run::read_summary(&run).expect("summary.json");
+    let records: Vec<_> = records
+        .iter()
+        .cycle()
+        .take(wanted.max(records.len()))
+        .cloned()
         .collect();
-    assert!(!lines.is_empty(), "{} has no records", run.display());
-    let dir = tempfile::tempdir().unwrap();
-    let mut out = std::fs::File::create(dir.path().join("results.jsonl")).unwrap();
-    for line in lines.iter().cycle().take(wanted.max(lines.len())) {
-        writeln!(out, "{line}").unwrap();
-    }
-    drop(out);
-    std::fs::copy(run.join("summary.json"), dir.path().join("summary.json")).unwrap();
-
+    let count = records.len();
     let data_dir = retask::data::resolve_data_dir(None).expect("dataset directory");
     let dataset = retask::data::Dataset::load(&data_dir).expect("dataset");
+    let dir = tempfile::tempdir().unwrap();
     let start = Instant::now();
-    let html = retask::report::run_html(dir.path(), &dataset).expect("report");
+    let html = retask::report::run::summary_page(&summary, &results, records, &dataset)
+        .and_then(|page| page.render())
+        .expect("report");
     let page = dir.path().join("report.html");
     retask::report::write_html(&page, &html).unwrap();
     let write_seconds = start.elapsed().as_secs_f64();
@@ -68,16 +66,15 @@ fn main() {
          document.querySelector('#pairs th[data-key=pair] button').click(); \
          document.body.offsetHeight; return performance.now() - t; })()",
     );
-    let last = lines.len().min(wanted).max(1) - 1;
+    let last = count - 1;
     let open_ms = browser.eval(&format!(
         "new Promise(done => {{ const t = performance.now(); location.hash = '#t/{last}'; \
          requestAnimationFrame(() => done(performance.now() - t)); }})"
     ));
-    let records = wanted.max(lines.len());
     println!("| records | file (MiB) | write (s) | load event (s) | first paint (ms) | list rendered (ms) | filter (ms) | sort (ms) | open a transfer (ms) |");
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     println!(
-        "| {records} | {:.1} | {write_seconds:.2} | {:.2} | {paint} | {rendered} | {:.0} | {:.0} | {:.0} |",
+        "| {count} | {:.1} | {write_seconds:.2} | {:.2} | {paint} | {rendered} | {:.0} | {:.0} | {:.0} |",
         html.len() as f64 / (1 << 20) as f64,
         load.as_secs_f64(),
         filter_ms.as_f64().unwrap_or(f64::NAN),

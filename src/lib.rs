@@ -13,6 +13,8 @@
 //! - [`bench`]: `retask bench`: models × thread counts in child processes, beside llama.cpp.
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
+//! - [`eval`]: `retask eval`, the paper's benchmark, judged automatically.
+//! - [`report`]: self-contained HTML pages of an evaluation run or of one transfer.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
 
@@ -20,7 +22,9 @@ pub mod backend;
 pub mod bench;
 pub mod data;
 pub mod engine;
+// TEMP pub mod eval;
 pub mod index;
+pub mod report;
 pub mod retrieval;
 pub mod store;
 pub mod transfer;

@@ -18,6 +18,10 @@ struct Cli {
 enum Command {
     /// Transfer an action sequence to a target space (the paper's pipeline).
     Transfer(Box<cli::transfer::Args>),
+    /// Run the paper's evaluation: every variant on every pair, judged.
+    // TEMP Eval(Box<cli::eval::Args>),
+    /// Write an evaluation run as one self-contained HTML page.
+    // TEMP Report(cli::report::Args),
     /// List, pull and verify models in the local model store.
     Models(cli::models::Args),
     /// Generate text (or a JSON document) with a local GGUF model.
@@ -34,6 +38,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Transfer(args) => cli::transfer::run(*args),
+        // TEMP Command::Eval(args) => cli::eval::run(*args),
+        // TEMP Command::Report(args) => cli::report::run(args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),
         Command::Bench(args) => cli::bench::run(args),

@@ -4,7 +4,9 @@
 pub mod bench;
 pub mod common;
 pub mod data;
+// TEMP pub mod eval;
 pub mod generate;
 pub mod index;
 pub mod models;
+// TEMP pub mod report;
 pub mod transfer;

@@ -22,10 +22,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let dataset = args.data.load()?;
     let html = retask::report::run_html(&args.run_dir, &dataset)
         .with_context(|| format!("cannot make a report of {}", args.run_dir.display()))?;
-    let out = args
-        .out
-        .unwrap_or_else(|| args.run_dir.join("report.html"));
+    let out = args.out.unwrap_or_else(|| args.run_dir.join("report.html"));
     retask::report::write_html(&out, &html)?;
-    println!("{} ({:.1} MiB)", out.display(), html.len() as f64 / (1 << 20) as f64);
+    println!(
+        "{} ({:.1} MiB)",
+        out.display(),
+        html.len() as f64 / (1 << 20) as f64
+    );
     Ok(())
 }

@@ -38,6 +38,11 @@ pub struct Args {
     /// Print each variant's whole result as one JSON document per line.
     #[arg(long)]
     json: bool,
+    /// Also write the result as one self-contained HTML page: the transfer view (P → P_cp →
+    /// P_t, S beside S_t, both scene graphs, the plan stepped through with the executor's
+    /// verdict), one per variant.
+    #[arg(long, value_name = "FILE.html")]
+    html: Option<PathBuf>,
     /// Write every model call as one JSON line to this file.
     #[arg(long, value_name = "FILE")]
     trace: Option<PathBuf>,
@@ -154,15 +159,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .expect("one task")
         .map_err(anyhow::Error::from)?;
     let mut failed = 0;
+    let mut done = Vec::new();
     for (variant, result) in results {
         match result {
-            Ok(result) if args.json => println!("{}", serde_json::to_string(&result)?),
-            Ok(result) => println!("{}", render_text(&result, &task)),
+            Ok(result) => {
+                if args.json {
+                    println!("{}", serde_json::to_string(&result)?);
+                } else {
+                    println!("{}", render_text(&result, &task));
+                }
+                done.push(result);
+            }
             Err(e) => {
                 failed += 1;
                 eprintln!("error: variant {variant}: {e}");
             }
         }
+    }
+    if let (Some(path), false) = (&args.html, done.is_empty()) {
+        let html = retask::report::transfer_html(&task, &done)?;
+        retask::report::write_html(path, &html)?;
+        eprintln!("wrote {}", path.display());
     }
     if failed > 0 {
         bail!("{failed} variant(s) failed");

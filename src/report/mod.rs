@@ -12,11 +12,11 @@
 //! replays the executor's recorded changes for the stepper; it computes no verdict itself.
 
 pub mod page;
-pub mod run;
+// TEMP pub mod run;
 pub mod view;
 
 pub use page::Page;
-pub use run::run_html;
+// TEMP pub use run::run_html;
 pub use view::TransferView;
 
 use crate::transfer::result::TransferResult;
@@ -44,7 +44,10 @@ pub enum ReportError {
 
 /// The page of one task's transfers (`retask transfer --html FILE`): the transfer view alone
 /// for one variant, a list of the variants in front of their views for several.
-pub fn transfer_html(task: &TransferTask, results: &[TransferResult]) -> Result<String, ReportError> {
+pub fn transfer_html(
+    task: &TransferTask,
+    results: &[TransferResult],
+) -> Result<String, ReportError> {
     let mut views: Vec<TransferView> = results
         .iter()
         .map(|r| TransferView::of_result(task, r))
@@ -55,7 +58,10 @@ pub fn transfer_html(task: &TransferTask, results: &[TransferResult]) -> Result<
     let name = task.id.as_deref().unwrap_or("task");
     let page = Page {
         title: format!("{name} · retask transfer"),
-        subtitle: results.first().map(|r| vec![format!("model {}", r.model)]).unwrap_or_default(),
+        subtitle: results
+            .first()
+            .map(|r| vec![format!("model {}", r.model)])
+            .unwrap_or_default(),
         rows: views
             .iter()
             .map(|v| page::ListRow {
@@ -72,7 +78,8 @@ pub fn transfer_html(task: &TransferTask, results: &[TransferResult]) -> Result<
             .collect(),
         variants: views.iter().map(|v| v.variant.clone()).collect(),
         error_kinds: {
-            let mut kinds: Vec<String> = views.iter().flat_map(|v| v.plan.failure_kinds()).collect();
+            let mut kinds: Vec<String> =
+                views.iter().flat_map(|v| v.plan.failure_kinds()).collect();
             kinds.sort();
             kinds.dedup();
             kinds

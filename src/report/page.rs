@@ -127,8 +127,7 @@ impl Page {
 
     /// The HTML document.
     pub fn render(&self) -> Result<String, ReportError> {
-        let kind = if self.rows.is_empty() && self.transfers.len() == 1 && self.tables.is_empty()
-        {
+        let kind = if self.rows.is_empty() && self.transfers.len() == 1 && self.tables.is_empty() {
             "transfer"
         } else {
             "run"
@@ -188,7 +187,9 @@ pub fn line_chart(title: &str, x_labels: &[String], series: &[Series]) -> String
     const R: f64 = 150.0;
     const T: f64 = 16.0;
     const B: f64 = 40.0;
-    const COLOURS: [&str; 6] = ["#0550ae", "#b42318", "#1a7f37", "#6639ba", "#8a5a00", "#57606a"];
+    const COLOURS: [&str; 6] = [
+        "#0550ae", "#b42318", "#1a7f37", "#6639ba", "#8a5a00", "#57606a",
+    ];
     const DASHES: [&str; 6] = ["", "6 3", "2 3", "8 3 2 3", "1 2", "10 4"];
     let esc = |s: &str| {
         s.replace('&', "&amp;")

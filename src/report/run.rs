@@ -112,27 +112,15 @@ pub fn record_view(task: &TransferTask, record: &EvalRecord) -> TransferView {
     view
 }
 
-/// Reads a run directory and builds its page. `ranges` names the inclusion-ratio range each
-/// record falls in (the summary's own binning).
+/// The list and the transfer views of a run's records; `range_of` names the inclusion-ratio
+/// range of the summary's tables a ratio falls in. `source` names the file for messages.
 pub fn run_page(
-    dir: &Path,
+    source: &Path,
+    mut records: Vec<EvalRecord>,
     dataset: &Dataset,
     range_of: impl Fn(f64) -> Option<String>,
 ) -> Result<Page, ReportError> {
-    let path = dir.join("results.jsonl");
-    if !path.is_file() {
-        return Err(ReportError::Invalid {
-            path: dir.to_path_buf(),
-            message: "not an evaluation run: it has no results.jsonl (run `retask eval --out DIR` \
-                      first)"
-                .into(),
-        });
-    }
-    let (mut records, _) =
-        crate::eval::results::read_records(&path).map_err(|e| ReportError::Invalid {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
+    let path = source.to_path_buf();
     // Table order: pair, then the systems in the paper's row order.
     records.sort_by(|a, b| {
         (&a.key.pair_id, a.key.system, &a.model).cmp(&(&b.key.pair_id, b.key.system, &b.model))
@@ -145,10 +133,11 @@ pub fn run_page(
     for record in &records {
         let pair = &record.key.pair_id;
         if !tasks.contains_key(pair) {
-            let task = TransferTask::from_pair(dataset, pair).map_err(|e| ReportError::Invalid {
-                path: path.clone(),
-                message: format!("record of pair `{pair}`: {e}"),
-            })?;
+            let task =
+                TransferTask::from_pair(dataset, pair).map_err(|e| ReportError::Invalid {
+                    path: path.clone(),
+                    message: format!("record of pair `{pair}`: {e}"),
+                })?;
             tasks.insert(pair.clone(), task);
         }
         let range = range_of(record.inclusion_ratio);
@@ -271,14 +260,24 @@ pub fn summary_tables(summary: &Summary) -> Vec<Table> {
             rows,
         });
     }
-    let mean_sd = |m: &Option<MeanSd>| m.map_or("–".into(), |m| format!("{:.1} ({:.1})", m.mean, m.sd));
+    let mean_sd =
+        |m: &Option<MeanSd>| m.map_or("–".into(), |m| format!("{:.1} ({:.1})", m.mean, m.sd));
     tables.push(Table {
         id: "action-counts".into(),
         caption: "Action counts of successful pairs (filter (b))".into(),
-        note: Some("Mean (sd) of the source and target sequences; the paper's GPT-4o beside.".into()),
-        header: ["system", "successful", "source", "target", "paper source", "paper target"]
-            .map(String::from)
-            .to_vec(),
+        note: Some(
+            "Mean (sd) of the source and target sequences; the paper's GPT-4o beside.".into(),
+        ),
+        header: [
+            "system",
+            "successful",
+            "source",
+            "target",
+            "paper source",
+            "paper target",
+        ]
+        .map(String::from)
+        .to_vec(),
         rows: summary
             .action_counts
             .iter()
@@ -310,7 +309,14 @@ pub fn summary_tables(summary: &Summary) -> Vec<Table> {
                 .into(),
         ),
         header: [
-            "system", "records", "no S_t", "grounded", "roles", "executable", "Exec", "procedure",
+            "system",
+            "records",
+            "no S_t",
+            "grounded",
+            "roles",
+            "executable",
+            "Exec",
+            "procedure",
             "success",
         ]
         .map(String::from)
@@ -342,7 +348,11 @@ pub fn summary_tables(summary: &Summary) -> Vec<Table> {
             })
             .collect(),
     });
-    let mut kinds: Vec<&String> = summary.errors.iter().flat_map(|r| r.findings.keys()).collect();
+    let mut kinds: Vec<&String> = summary
+        .errors
+        .iter()
+        .flat_map(|r| r.findings.keys())
+        .collect();
     kinds.sort();
     kinds.dedup();
     let mut header = vec!["system".to_owned()];
@@ -370,8 +380,11 @@ pub fn summary_tables(summary: &Summary) -> Vec<Table> {
                         k.as_str(),
                     ));
                 }
-                let errors: Vec<String> =
-                    row.transfer_errors.iter().map(|(e, n)| format!("{n}× {e}")).collect();
+                let errors: Vec<String> = row
+                    .transfer_errors
+                    .iter()
+                    .map(|(e, n)| format!("{n}× {e}"))
+                    .collect();
                 cells.push(Cell::text(if errors.is_empty() {
                     "0".to_owned()
                 } else {
@@ -459,10 +472,30 @@ pub fn summary_figure(summary: &Summary) -> Option<String> {
     ))
 }
 
-/// The whole run page: header lines, the summary's notes and tables, the figure, the list.
+/// The page of a run directory: `summary.json` and the records it was computed from.
 pub fn run_html(dir: &Path, dataset: &Dataset) -> Result<String, ReportError> {
     let summary = read_summary(dir)?;
-    let mut page = run_page(dir, dataset, |r| Some(RANGES[range_of(r)].to_owned()))?;
+    let results = dir.join(crate::eval::results::RESULTS_FILE);
+    // The records the summary was computed from (its model, seed, prompt hash and systems).
+    let records =
+        crate::eval::records_of_run(dir, &summary.run).map_err(|e| ReportError::Invalid {
+            path: results.clone(),
+            message: e.to_string(),
+        })?;
+    summary_page(&summary, &results, records, dataset)?.render()
+}
+
+/// The whole run page: header lines, the summary's notes and tables, the figure, and the
+/// list with one transfer view per record (`source` names the records' file for messages).
+pub fn summary_page(
+    summary: &Summary,
+    source: &Path,
+    records: Vec<EvalRecord>,
+    dataset: &Dataset,
+) -> Result<Page, ReportError> {
+    let mut page = run_page(source, records, dataset, |r| {
+        Some(RANGES[range_of(r)].to_owned())
+    })?;
     let run = &summary.run;
     page.title = format!("Evaluation: {}", run.model);
     page.subtitle = vec![
@@ -473,8 +506,9 @@ pub fn run_html(dir: &Path, dataset: &Dataset) -> Result<String, ReportError> {
         ),
         format!("machine: {} ({} threads)", run.machine, run.threads),
     ];
-    page.subtitle.extend(summary.notes.iter().map(|n| format!("Note: {n}")));
-    page.tables = summary_tables(&summary);
-    page.figure = summary_figure(&summary);
-    page.render()
+    page.subtitle
+        .extend(summary.notes.iter().map(|n| format!("Note: {n}")));
+    page.tables = summary_tables(summary);
+    page.figure = summary_figure(summary);
+    Ok(page)
 }

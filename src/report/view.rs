@@ -9,10 +9,10 @@
 //! [`crate::transfer::executor::state::WorldState::apply`] rules; the browser test checks
 //! that its final state equals [`Execution::replay`]'s).
 
+use crate::data::scene::{ObjectCategory, Relation};
 use crate::transfer::display::substitution_parts;
 use crate::transfer::executor::{Execution, Finding};
 use crate::transfer::result::TransferResult;
-use crate::data::scene::{ObjectCategory, Relation};
 use crate::transfer::scene::{Scene, SceneNode};
 use crate::transfer::stages::{CoreActivity, CoreProperty, Decision, TargetSequence, EMPTY};
 use crate::transfer::task::TransferTask;
@@ -222,17 +222,9 @@ impl TransferView {
             result.common_property.as_ref(),
             result.target_property.as_ref(),
         );
-        view.plan = PlanView::of(&result.execution);
-        view.refinements = result
-            .refinements
-            .iter()
-            .map(|a| RefinementView {
-                round: a.round,
-                steps: a.execution.steps.len(),
-                executable_steps: a.execution.executable_steps,
-                first_failure: a.execution.first_failure().map(Finding::to_string),
-            })
-            .collect();
+        // TEMP view.plan = PlanView::of(&result.execution);
+        // TEMP refinements
+
         view.calls = result
             .calls
             .iter()
@@ -289,7 +281,12 @@ pub fn property_rows(
         return Vec::new();
     };
     let value_at = |q: Option<&CoreProperty>, d: usize, i: usize| -> Option<String> {
-        q.and_then(|q| q.dictionaries().get(d).and_then(|(_, e)| e.get(i)).map(|e| e.value.clone()))
+        q.and_then(|q| {
+            q.dictionaries()
+                .get(d)
+                .and_then(|(_, e)| e.get(i))
+                .map(|e| e.value.clone())
+        })
     };
     let mut rows = Vec::new();
     for (d, (group, entries)) in p.dictionaries().into_iter().enumerate() {
@@ -360,8 +357,12 @@ fn scene_views(
     sequence: &TargetSequence,
     rows: &[SequenceRow],
 ) -> (SceneView, SceneView) {
-    let target_names: BTreeSet<String> =
-        task.target_scene.nodes.iter().map(|n| lower(&n.name)).collect();
+    let target_names: BTreeSet<String> = task
+        .target_scene
+        .nodes
+        .iter()
+        .map(|n| lower(&n.name))
+        .collect();
     // source name -> target names that replaced it, and the reverse.
     let mut replaced_by: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     let mut stands_for: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
@@ -434,10 +435,11 @@ impl PlanView {
     /// The executor's failure kinds in this plan, each once, in plan order.
     pub fn failure_kinds(&self) -> Vec<String> {
         let mut kinds: Vec<String> = Vec::new();
-        let findings = self
-            .steps
-            .iter()
-            .flat_map(|s| s.findings.iter().chain(s.primitives.iter().filter_map(|p| p.finding.as_ref())));
+        let findings = self.steps.iter().flat_map(|s| {
+            s.findings
+                .iter()
+                .chain(s.primitives.iter().filter_map(|p| p.finding.as_ref()))
+        });
         for f in findings {
             if let Some(kind) = f.kind.as_str().filter(|k| *k != "additional_step") {
                 if !kinds.iter().any(|k| k == kind) {
@@ -551,7 +553,12 @@ mod tests {
             steps: vec![
                 step(Some(0), Decision::Modify, "take the pot", &["pot_1"]),
                 step(Some(1), Decision::Drop, "", &[]),
-                step(Some(2), Decision::Modify, "fry the steak in the pot", &["steak_1", "pot_1"]),
+                step(
+                    Some(2),
+                    Decision::Modify,
+                    "fry the steak in the pot",
+                    &["steak_1", "pot_1"],
+                ),
                 step(None, Decision::Add, "serve", &[]),
             ],
         }
@@ -579,21 +586,39 @@ mod tests {
             (o.mark, o.note.clone())
         };
         let g = &view.source_scene;
-        assert_eq!(mark(g, "pan"), (Some(Mark::Substituted), Some("→ pot".into())));
+        assert_eq!(
+            mark(g, "pan"),
+            (Some(Mark::Substituted), Some("→ pot".into()))
+        );
         assert_eq!(mark(g, "pepper"), (Some(Mark::Missing), None));
         assert_eq!(mark(g, "steak"), (None, None));
         assert_eq!(mark(g, "counter").0, Some(Mark::Missing));
         let gt = &view.target_scene;
-        assert_eq!(mark(gt, "pot_1"), (Some(Mark::Substitute), Some("for frying pan".into())));
+        assert_eq!(
+            mark(gt, "pot_1"),
+            (Some(Mark::Substitute), Some("for frying pan".into()))
+        );
         assert_eq!(mark(gt, "steak_1"), (Some(Mark::Used), None));
         assert_eq!(mark(gt, "salt_1"), (None, None));
         // `cabinet holds pot` places the pot in the cabinet; furniture is drawn as a place.
         let pot = gt.objects.iter().find(|o| o.id == "pot_1").unwrap();
-        assert_eq!((pot.carrier.as_deref(), pot.relation), (Some("cabinet_1"), Some("in")));
-        assert!(gt.objects.iter().find(|o| o.id == "cabinet_1").unwrap().place);
+        assert_eq!(
+            (pot.carrier.as_deref(), pot.relation),
+            (Some("cabinet_1"), Some("in"))
+        );
+        assert!(
+            gt.objects
+                .iter()
+                .find(|o| o.id == "cabinet_1")
+                .unwrap()
+                .place
+        );
         // No plan: the stepper shows the scene before the activity and nothing else.
         assert!(view.plan.steps.is_empty() && view.plan.executable == view.plan.steps.is_empty());
-        assert_eq!(view.plan.initial["objects"]["pot_1"]["place"], json!({"in": "cabinet_1"}));
+        assert_eq!(
+            view.plan.initial["objects"]["pot_1"]["place"],
+            json!({"in": "cabinet_1"})
+        );
     }
 
     fn property(verb: [(&str, &str); 2], noun: [(&str, &str); 2]) -> CoreProperty {
@@ -615,9 +640,18 @@ mod tests {
 
     #[test]
     fn properties_are_kept_emptied_or_substituted() {
-        let p = property([("vessel", "frying pan"), ("heat", "stove")], [("food", "steak"), ("spice", "pepper")]);
-        let p_cp = property([("vessel", EMPTY), ("heat", "stove")], [("food", "steak"), ("spice", EMPTY)]);
-        let p_t = property([("vessel", "pot"), ("heat", "stove")], [("food", "steak"), ("spice", EMPTY)]);
+        let p = property(
+            [("vessel", "frying pan"), ("heat", "stove")],
+            [("food", "steak"), ("spice", "pepper")],
+        );
+        let p_cp = property(
+            [("vessel", EMPTY), ("heat", "stove")],
+            [("food", "steak"), ("spice", EMPTY)],
+        );
+        let p_t = property(
+            [("vessel", "pot"), ("heat", "stove")],
+            [("food", "steak"), ("spice", EMPTY)],
+        );
         let rows = property_rows(Some(&p), Some(&p_cp), Some(&p_t));
         let status: Vec<(&str, PropertyStatus)> =
             rows.iter().map(|r| (r.key.as_str(), r.status)).collect();

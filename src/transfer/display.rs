@@ -34,24 +34,41 @@ fn mentions(text: &str, name: &str) -> bool {
             .any(|w| w.iter().zip(&name_words).all(|(a, b)| a == b))
 }
 
-/// The substitutions a modified step makes, as `(pan → pot)`, `(+ salt)` or `(− pepper)`:
-/// source objects its source text names that the target text does not, and target objects
-/// it uses that the source text does not name.
+/// The substitutions a modified step makes: the source objects its source text names that
+/// the target text does not (`pan`), and the target objects it uses that the source text does
+/// not name (`pot`). The HTML report marks these; [`substitutions`] writes them as text.
+pub fn substitution_parts(
+    source_text: &str,
+    target_text: &str,
+    target_objects: &[String],
+    task: &TransferTask,
+) -> (Vec<String>, Vec<String>) {
+    let removed: Vec<String> = object_names(&task.source_scene)
+        .into_iter()
+        .filter(|n| mentions(source_text, n) && !mentions(target_text, n))
+        .collect();
+    let mut added: Vec<String> = Vec::new();
+    for name in target_objects
+        .iter()
+        .filter_map(|id| task.target_scene.node(id).map(|n| n.name.to_lowercase()))
+        .filter(|n| !mentions(source_text, n))
+    {
+        if !added.contains(&name) {
+            added.push(name);
+        }
+    }
+    (removed, added)
+}
+
+/// The substitutions a modified step makes (see [`substitution_parts`]), as `(pan → pot)`,
+/// `(+ salt)` or `(− pepper)`.
 pub fn substitutions(
     source_text: &str,
     target_text: &str,
     target_objects: &[String],
     task: &TransferTask,
 ) -> String {
-    let removed: Vec<String> = object_names(&task.source_scene)
-        .into_iter()
-        .filter(|n| mentions(source_text, n) && !mentions(target_text, n))
-        .collect();
-    let added: Vec<String> = target_objects
-        .iter()
-        .filter_map(|id| task.target_scene.node(id).map(|n| n.name.to_lowercase()))
-        .filter(|n| !mentions(source_text, n))
-        .collect();
+    let (removed, added) = substitution_parts(source_text, target_text, target_objects, task);
     match (removed.is_empty(), added.is_empty()) {
         (true, true) => String::new(),
         (false, false) => format!("({} → {})", removed.join(", "), added.join(", ")),

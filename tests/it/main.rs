@@ -17,6 +17,7 @@ mod engine_models;
 mod engine_reference;
 mod index_vector;
 mod json_constrained;
+mod report_browser;
 mod retrieval_databases;
 mod retrieval_documents;
 mod store_cli;

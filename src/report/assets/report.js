@@ -217,8 +217,10 @@
     const verdict = [];
     if (v.success != null) verdict.push(v.success ? badge("ok", ICON.ok, "success") : badge("bad", ICON.bad, "failure"));
     (v.criteria || []).forEach((c) => verdict.push(c.pass ? badge("ok", ICON.ok, c.name) : badge("bad", ICON.bad, c.name + (c.detail ? ": " + c.detail : ""))));
-    verdict.push(t.plan.executable ? badge("ok", ICON.ok, `executor: all ${t.plan.steps.length} steps executable`)
+    if (!t.plan.steps.length) verdict.push(badge("neutral", "–", "no primitive plan"));
+    else verdict.push(t.plan.executable ? badge("ok", ICON.ok, `executor: all ${t.plan.steps.length} steps executable`)
       : badge("bad", ICON.bad, `executor: ${t.plan.executable_steps} of ${t.plan.steps.length} steps executable`));
+    if (t.error) verdict.push(badge("bad", ICON.bad, "transfer failed: " + t.error));
     if (t.refinements && t.refinements.length) verdict.push(badge("neutral", "↻", `${t.refinements.length} rewrite(s)`));
 
     let html = nav + `<h2 id="transfer-title" tabindex="-1">${esc(t.pair || "Transfer")} · ${esc(t.variant)}</h2>` +
@@ -298,7 +300,7 @@
 
   function planSection(t) {
     let html = `<section aria-labelledby="h-plan" id="plan"><h3 id="h-plan">Primitive plan, step by step</h3>` +
-      `<p class="muted">Keys: ← → step back and forward, Home / End first and last, F first failure. Click a primitive to jump to it.</p>` +
+      `<p class="muted">Keys: ← → step back and forward, Home / End first and last, F first failure${DATA.kind === "run" ? ", Esc back to the list" : ""}. Click a primitive to jump to it.</p>` +
       `<div class="stepper" id="stepper" tabindex="0" aria-label="Plan stepper"><div class="controls" role="toolbar" aria-label="Step through the plan">` +
       `<button id="step-first" type="button">« First</button><button id="step-prev" type="button">◀ Previous</button>` +
       `<button id="step-next" type="button">Next ▶</button><button id="step-last" type="button">Last »</button>` +
@@ -431,6 +433,7 @@
     if (!stepper || $("#transfer-view").hidden || e.altKey || e.ctrlKey || e.metaKey) return;
     const tag = (e.target && e.target.tagName) || "";
     if (tag === "INPUT" || tag === "SELECT" || tag === "TEXTAREA") return;
+    if (e.key === "Escape" && DATA.kind === "run") { location.hash = "#list"; e.preventDefault(); return; }
     const keys = { ArrowRight: () => goTo(stepper.at + 1), ArrowLeft: () => goTo(stepper.at - 1), Home: () => goTo(0),
       End: () => goTo(stepper.positions.length - 1), f: () => goTo(firstFailurePos()), F: () => goTo(firstFailurePos()) };
     if (keys[e.key]) { keys[e.key](); e.preventDefault(); }

@@ -201,15 +201,69 @@ pub const TABLE: &[(&str, Spec)] = &[
     ("couch", SURFACE),
     ("sofa", SURFACE),
     ("bench", SURFACE),
-    ("cutting board", Spec { portable: true, ..SURFACE }),
-    ("chopping board", Spec { portable: true, ..SURFACE }),
-    ("board", Spec { portable: true, ..SURFACE }),
-    ("cooling rack", Spec { portable: true, ..SURFACE }),
-    ("shelf", Spec { has_inside: true, ..SURFACE }),
-    ("rack", Spec { has_inside: true, ..SURFACE }),
-    ("dish rack", Spec { has_inside: true, ..SURFACE }),
-    ("door", Spec { opens: Some(false), ..SURFACE }),
-    ("window", Spec { opens: Some(false), ..SURFACE }),
+    (
+        "cutting board",
+        Spec {
+            portable: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "chopping board",
+        Spec {
+            portable: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "board",
+        Spec {
+            portable: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "cooling rack",
+        Spec {
+            portable: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "shelf",
+        Spec {
+            has_inside: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "rack",
+        Spec {
+            has_inside: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "dish rack",
+        Spec {
+            has_inside: true,
+            ..SURFACE
+        },
+    ),
+    (
+        "door",
+        Spec {
+            opens: Some(false),
+            ..SURFACE
+        },
+    ),
+    (
+        "window",
+        Spec {
+            opens: Some(false),
+            ..SURFACE
+        },
+    ),
     // Storage with a door or a front: closed until opened.
     ("cabinet", STORAGE),
     ("cupboard", STORAGE),
@@ -218,56 +272,286 @@ pub const TABLE: &[(&str, Spec)] = &[
     ("wardrobe", STORAGE),
     ("drawer", STORAGE),
     // Water.
-    ("sink", Spec { has_inside: true, water: true, ..FIXTURE }),
-    ("basin", Spec { has_inside: true, water: true, ..FIXTURE }),
-    ("tap", Spec { water: true, ..FIXTURE }),
-    ("faucet", Spec { water: true, ..FIXTURE }),
-    ("water dispenser", Spec { water: true, switches: Some(false), ..FIXTURE }),
-    ("water", Spec { portable: true, has_inside: true, water: true, food: true, ..FIXTURE }),
+    (
+        "sink",
+        Spec {
+            has_inside: true,
+            water: true,
+            ..FIXTURE
+        },
+    ),
+    (
+        "basin",
+        Spec {
+            has_inside: true,
+            water: true,
+            ..FIXTURE
+        },
+    ),
+    (
+        "tap",
+        Spec {
+            water: true,
+            ..FIXTURE
+        },
+    ),
+    (
+        "faucet",
+        Spec {
+            water: true,
+            ..FIXTURE
+        },
+    ),
+    (
+        "water dispenser",
+        Spec {
+            water: true,
+            switches: Some(false),
+            ..FIXTURE
+        },
+    ),
+    (
+        "water",
+        Spec {
+            portable: true,
+            has_inside: true,
+            water: true,
+            food: true,
+            ..FIXTURE
+        },
+    ),
     // Large appliances: fixed, closed, switched off unless the scene says otherwise.
     ("fridge", BIG_APPLIANCE),
     ("refrigerator", BIG_APPLIANCE),
     ("freezer", BIG_APPLIANCE),
     ("dishwasher", BIG_APPLIANCE),
     ("washing machine", BIG_APPLIANCE),
-    ("oven", Spec { heats: true, ..BIG_APPLIANCE }),
-    ("microwave", Spec { heats: true, ..BIG_APPLIANCE }),
+    (
+        "oven",
+        Spec {
+            heats: true,
+            ..BIG_APPLIANCE
+        },
+    ),
+    (
+        "microwave",
+        Spec {
+            heats: true,
+            ..BIG_APPLIANCE
+        },
+    ),
     ("stove", HOB),
     ("cooktop", HOB),
     ("hob", HOB),
     ("burner", HOB),
     ("range", HOB),
     ("hot plate", HOB),
-    ("grill", Spec { has_inside: true, ..HOB }),
-    ("barbecue", Spec { has_inside: true, ..HOB }),
-    ("fire", Spec { has_inside: true, ..HOB }),
-    ("wood fire", Spec { has_inside: true, ..HOB }),
-    ("fireplace", Spec { has_inside: true, ..HOB }),
-    ("firewood", Spec { portable: true, has_inside: true, ..HOB }),
+    (
+        "grill",
+        Spec {
+            has_inside: true,
+            ..HOB
+        },
+    ),
+    (
+        "barbecue",
+        Spec {
+            has_inside: true,
+            ..HOB
+        },
+    ),
+    (
+        "fire",
+        Spec {
+            has_inside: true,
+            ..HOB
+        },
+    ),
+    (
+        "wood fire",
+        Spec {
+            has_inside: true,
+            ..HOB
+        },
+    ),
+    (
+        "fireplace",
+        Spec {
+            has_inside: true,
+            ..HOB
+        },
+    ),
+    (
+        "firewood",
+        Spec {
+            portable: true,
+            has_inside: true,
+            ..HOB
+        },
+    ),
     ("stovetop", HOB),
     ("cooker", HOB),
-    ("range hood", Spec { switches: Some(false), ..FIXTURE }),
-    ("hood", Spec { switches: Some(false), ..FIXTURE }),
-    ("dough divider", Spec { has_inside: true, switches: Some(false), ..FIXTURE }),
+    (
+        "range hood",
+        Spec {
+            switches: Some(false),
+            ..FIXTURE
+        },
+    ),
+    (
+        "hood",
+        Spec {
+            switches: Some(false),
+            ..FIXTURE
+        },
+    ),
+    (
+        "dough divider",
+        Spec {
+            has_inside: true,
+            switches: Some(false),
+            ..FIXTURE
+        },
+    ),
     // Small appliances: portable, switched off.
-    ("kettle", Spec { heats: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("toaster", Spec { heats: true, ..SMALL_APPLIANCE }),
-    ("air fryer", Spec { heats: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("fryer", Spec { heats: true, ..SMALL_APPLIANCE }),
-    ("rice cooker", Spec { heats: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("slow cooker", Spec { heats: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("pressure cooker", Spec { heats: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("coffee maker", Spec { heats: true, ..SMALL_APPLIANCE }),
-    ("coffee machine", Spec { heats: true, ..SMALL_APPLIANCE }),
-    ("waffle maker", Spec { heats: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("blender", Spec { blends: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("food processor", Spec { blends: true, opens: Some(true), ..SMALL_APPLIANCE }),
-    ("mixer", Spec { blends: true, tools: &[Stirring], ..SMALL_APPLIANCE }),
-    ("hand mixer", Spec { blends: true, has_inside: false, tools: &[Stirring], ..SMALL_APPLIANCE }),
-    ("juicer", Spec { blends: true, ..SMALL_APPLIANCE }),
-    ("grinder", Spec { blends: true, tools: &[Mashing], ..SMALL_APPLIANCE }),
-    ("kitchen scale", Spec { has_inside: false, ..SMALL_APPLIANCE }),
-    ("scale", Spec { has_inside: false, ..SMALL_APPLIANCE }),
+    (
+        "kettle",
+        Spec {
+            heats: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "toaster",
+        Spec {
+            heats: true,
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "air fryer",
+        Spec {
+            heats: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "fryer",
+        Spec {
+            heats: true,
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "rice cooker",
+        Spec {
+            heats: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "slow cooker",
+        Spec {
+            heats: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "pressure cooker",
+        Spec {
+            heats: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "coffee maker",
+        Spec {
+            heats: true,
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "coffee machine",
+        Spec {
+            heats: true,
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "waffle maker",
+        Spec {
+            heats: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "blender",
+        Spec {
+            blends: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "food processor",
+        Spec {
+            blends: true,
+            opens: Some(true),
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "mixer",
+        Spec {
+            blends: true,
+            tools: &[Stirring],
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "hand mixer",
+        Spec {
+            blends: true,
+            has_inside: false,
+            tools: &[Stirring],
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "juicer",
+        Spec {
+            blends: true,
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "grinder",
+        Spec {
+            blends: true,
+            tools: &[Mashing],
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "kitchen scale",
+        Spec {
+            has_inside: false,
+            ..SMALL_APPLIANCE
+        },
+    ),
+    (
+        "scale",
+        Spec {
+            has_inside: false,
+            ..SMALL_APPLIANCE
+        },
+    ),
     ("timer", DEVICE),
     // Cookware: portable vessels that go on the heat.
     ("pot", COOKWARE),
@@ -291,9 +575,27 @@ pub const TABLE: &[(&str, Spec)] = &[
     ("measuring cup", COOKWARE),
     ("measuring spoon", COOKWARE),
     ("piping bag", COOKWARE),
-    ("ladle", Spec { tools: &[Stirring], ..COOKWARE }),
-    ("mortar and pestle", Spec { tools: &[Mashing], ..COOKWARE }),
-    ("mortar", Spec { tools: &[Mashing], ..COOKWARE }),
+    (
+        "ladle",
+        Spec {
+            tools: &[Stirring],
+            ..COOKWARE
+        },
+    ),
+    (
+        "mortar and pestle",
+        Spec {
+            tools: &[Mashing],
+            ..COOKWARE
+        },
+    ),
+    (
+        "mortar",
+        Spec {
+            tools: &[Mashing],
+            ..COOKWARE
+        },
+    ),
     ("lid", HAND_TOOL),
     // Vessels that store or serve.
     ("bowl", VESSEL),
@@ -366,13 +668,31 @@ pub const TABLE: &[(&str, Spec)] = &[
     ("phone", DEVICE),
     ("laptop", DEVICE),
     ("tablet", DEVICE),
-    ("television", Spec { portable: false, ..DEVICE }),
-    ("tv", Spec { portable: false, ..DEVICE }),
+    (
+        "television",
+        Spec {
+            portable: false,
+            ..DEVICE
+        },
+    ),
+    (
+        "tv",
+        Spec {
+            portable: false,
+            ..DEVICE
+        },
+    ),
     ("music player", DEVICE),
     ("radio", DEVICE),
     ("camera", DEVICE),
     ("lamp", DEVICE),
-    ("light", Spec { portable: false, ..DEVICE }),
+    (
+        "light",
+        Spec {
+            portable: false,
+            ..DEVICE
+        },
+    ),
 ];
 
 /// The default for an object whose name is not in [`TABLE`], by category.

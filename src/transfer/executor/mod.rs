@@ -206,9 +206,7 @@ impl<'a> Simulation<'a> {
         for step in &plan.steps {
             for product in &step.makes {
                 if self.scene.node(product.id.as_str()).is_none() {
-                    self.expected
-                        .entry(product.id.clone())
-                        .or_insert(step.step);
+                    self.expected.entry(product.id.clone()).or_insert(step.step);
                 }
             }
         }
@@ -249,10 +247,8 @@ impl<'a> Simulation<'a> {
             for change in &changes {
                 self.world.apply(change);
             }
-            self.history.push((
-                Some((at, primitive.to_string())),
-                self.world.clone(),
-            ));
+            self.history
+                .push((Some((at, primitive.to_string())), self.world.clone()));
             run.primitives.push(PrimitiveRun {
                 primitive: primitive.clone(),
                 outcome,
@@ -361,9 +357,11 @@ impl<'a> Simulation<'a> {
                 Some(finding(FindingKind::AdditionalStep, message, None)),
                 Vec::new(),
             ),
-            Err(Refusal::Kind(kind, message)) => {
-                (Outcome::Failed, Some(finding(kind, message, None)), Vec::new())
-            }
+            Err(Refusal::Kind(kind, message)) => (
+                Outcome::Failed,
+                Some(finding(kind, message, None)),
+                Vec::new(),
+            ),
             Err(Refusal::Unmet { message, holds }) => {
                 let (kind, message, undone_at) = match self.undone(&holds) {
                     Some((position, text)) => (
@@ -522,9 +520,10 @@ impl<'a> Simulation<'a> {
             return Ok(Effect::Redundant(format!("{x} is already {state}")));
         }
         match group {
-            ActionGroup::SwitchOn | ActionGroup::SwitchOff | ActionGroup::Cook | ActionGroup::Blend => {
-                self.near(x)?
-            }
+            ActionGroup::SwitchOn
+            | ActionGroup::SwitchOff
+            | ActionGroup::Cook
+            | ActionGroup::Blend => self.near(x)?,
             _ => self.reachable(x)?,
         }
         let verb = action.as_str();
@@ -638,12 +637,14 @@ impl<'a> Simulation<'a> {
         let verb = action.as_str();
         let name = self.name(x);
         let (fits, what) = match action.group() {
-            ActionGroup::Open | ActionGroup::Close => {
-                (object.and_then(|o| o.open).is_some(), "something that opens")
-            }
-            ActionGroup::SwitchOn | ActionGroup::SwitchOff => {
-                (object.and_then(|o| o.on).is_some(), "something with a switch")
-            }
+            ActionGroup::Open | ActionGroup::Close => (
+                object.and_then(|o| o.open).is_some(),
+                "something that opens",
+            ),
+            ActionGroup::SwitchOn | ActionGroup::SwitchOff => (
+                object.and_then(|o| o.on).is_some(),
+                "something with a switch",
+            ),
             ActionGroup::Stir | ActionGroup::Cook | ActionGroup::Blend | ActionGroup::Pour => {
                 (a.food || a.has_inside, "food or a vessel")
             }
@@ -681,9 +682,10 @@ impl<'a> Simulation<'a> {
             None => format!("you have not moved anywhere yet, so {x} is out of reach"),
         };
         let x2 = x.clone();
-        unmet(format!("{where_}; move({x}) first"), move |s: &WorldState| {
-            s.near(&x2)
-        })
+        unmet(
+            format!("{where_}; move({x}) first"),
+            move |s: &WorldState| s.near(&x2),
+        )
     }
 
     /// x is near and not shut inside anything.
@@ -694,7 +696,9 @@ impl<'a> Simulation<'a> {
             Some(closed) => {
                 let (x2, c2) = (x.clone(), closed.clone());
                 unmet(
-                    format!("{x} is inside {closed}, which is closed; interact({closed}, open) first"),
+                    format!(
+                        "{x} is inside {closed}, which is closed; interact({closed}, open) first"
+                    ),
                     move |s: &WorldState| s.near(&x2) && s.is_open(&c2) != Some(false),
                 )
             }
@@ -874,7 +878,10 @@ impl<'a> Simulation<'a> {
         let Some(best) = best else {
             return refuse(
                 FindingKind::Affordance,
-                format!("nothing in this scene can {verb} {x}: it has no {}", power.examples()),
+                format!(
+                    "nothing in this scene can {verb} {x}: it has no {}",
+                    power.examples()
+                ),
             );
         };
         let how = match power {

@@ -132,9 +132,15 @@ pub struct ObjectState {
 #[serde(tag = "change", rename_all = "snake_case")]
 pub enum Change {
     /// The agent went to `to` and is now near `near` (see [`AgentState::near`]).
-    Moved { to: ObjectId, near: ObjectId },
+    Moved {
+        to: ObjectId,
+        near: ObjectId,
+    },
     /// The agent picked `object` up into `hand`.
-    Took { object: ObjectId, hand: Hand },
+    Took {
+        object: ObjectId,
+        hand: Hand,
+    },
     /// `object` was put on or into `target` (from a hand or out of a held vessel).
     Put {
         object: ObjectId,
@@ -161,7 +167,10 @@ pub enum Change {
         place: Place,
     },
     /// An action left `object` in `state` ("chopped").
-    Became { object: ObjectId, state: String },
+    Became {
+        object: ObjectId,
+        state: String,
+    },
 }
 
 /// Where an object's chain of carriers ends.
@@ -350,7 +359,9 @@ impl WorldState {
 
     /// True when `outer` carries `inner`, directly or through other objects.
     pub fn carries(&self, outer: &str, inner: &str) -> bool {
-        self.carriers(inner).iter().any(|(c, _)| c.as_str() == outer)
+        self.carriers(inner)
+            .iter()
+            .any(|(c, _)| c.as_str() == outer)
     }
 
     /// Where the chain of carriers of `id` ends.

@@ -24,10 +24,15 @@ pub fn chromium() -> Option<PathBuf> {
         return Some(PathBuf::from(path));
     }
     let path = std::env::var_os("PATH")?;
-    ["chromium", "chromium-browser", "google-chrome", "google-chrome-stable"]
-        .iter()
-        .flat_map(|name| std::env::split_paths(&path).map(move |dir| dir.join(name)))
-        .find(|p| p.is_file())
+    [
+        "chromium",
+        "chromium-browser",
+        "google-chrome",
+        "google-chrome-stable",
+    ]
+    .iter()
+    .flat_map(|name| std::env::split_paths(&path).map(move |dir| dir.join(name)))
+    .find(|p| p.is_file())
 }
 
 pub struct Browser {
@@ -114,7 +119,12 @@ impl Browser {
             json!({"targetId": target, "flatten": true}),
         );
         browser.session = attached["sessionId"].as_str().unwrap().to_owned();
-        for domain in ["Page.enable", "Runtime.enable", "Log.enable", "Network.enable"] {
+        for domain in [
+            "Page.enable",
+            "Runtime.enable",
+            "Log.enable",
+            "Network.enable",
+        ] {
             browser.call(domain, json!({}));
         }
         browser.call(
@@ -133,7 +143,9 @@ impl Browser {
         }
         let mut bytes = serde_json::to_vec(&message).unwrap();
         bytes.push(0);
-        self.stdin.write_all(&bytes).expect("chromium closed its pipe");
+        self.stdin
+            .write_all(&bytes)
+            .expect("chromium closed its pipe");
         self.stdin.flush().unwrap();
         let deadline = Instant::now() + TIMEOUT;
         loop {
@@ -180,7 +192,10 @@ impl Browser {
     /// Loads a file and waits for its load event and for the report script to have run
     /// (`document.body.dataset.ready`). Returns the wall time from navigation to ready.
     pub fn open(&mut self, path: &Path, fragment: &str) -> Duration {
-        let url = format!("file://{}{fragment}", path.canonicalize().unwrap().display());
+        let url = format!(
+            "file://{}{fragment}",
+            path.canonicalize().unwrap().display()
+        );
         let seen = self.events.len();
         let start = Instant::now();
         self.call("Page.navigate", json!({"url": url}));
@@ -311,7 +326,11 @@ fn base64_decode(text: &str) -> Vec<u8> {
         b'/' => 63,
         _ => panic!("not base64: {c}"),
     };
-    let digits: Vec<u8> = text.bytes().filter(|&c| c != b'=' && !c.is_ascii_whitespace()).map(value).collect();
+    let digits: Vec<u8> = text
+        .bytes()
+        .filter(|&c| c != b'=' && !c.is_ascii_whitespace())
+        .map(value)
+        .collect();
     let mut out = Vec::with_capacity(digits.len() * 3 / 4);
     for chunk in digits.chunks(4) {
         let mut n = 0u32;

@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests. Not every test uses every helper.
 #![allow(dead_code)]
 
+pub mod browser;
 pub mod data;
 pub mod embed;
 pub mod models;
