@@ -1,6 +1,7 @@
 //! `retask transfer`: a thin shell over [`retask::transfer::transfer_many`].
 
-use super::common::{load_llm, open_store, ModelArgs};
+use super::common::ModelArgs;
+use retask::backend::{load_llm, open_store};
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::data::Dataset;
@@ -110,7 +111,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         None
     };
-    let mut llm = load_llm(&args.model)?;
+    let mut llm = load_llm(&args.model.spec())?;
     let options = TransferOptions {
         sampling: SamplingOptions {
             temperature: args.temperature,
@@ -189,7 +190,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// The retrieval databases of the chosen embedder, built on first use with a progress bar.
 fn open_databases(args: &Args, dataset: &Dataset) -> anyhow::Result<RetrievalDatabases> {
-    let store = open_store(args.model.home.as_ref())?;
+    let store = open_store(args.model.store.home.as_deref())?;
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -197,10 +198,7 @@ fn open_databases(args: &Args, dataset: &Dataset) -> anyhow::Result<RetrievalDat
         )?
         .progress_chars("=> "),
     );
-    let threads = args
-        .model
-        .threads
-        .unwrap_or_else(super::common::default_threads);
+    let threads = args.model.spec().thread_count();
     let (databases, _) = retrieval::open_in_store(
         &store,
         &args.embedder,

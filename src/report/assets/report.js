@@ -175,7 +175,7 @@
       const st = [];
       if (ob.open === true) st.push("open"); else if (ob.open === false) st.push("closed");
       if (ob.on === true) st.push("on"); else if (ob.on === false) st.push("off");
-      (ob.states || []).forEach((s) => st.push(s));
+      (ob.states || []).forEach((s) => { if (!st.includes(s)) st.push(s); });
       return `<span class="${cls.join(" ")}" title="${esc(id)}">${esc(ob.name)}` +
         (m && m.label ? ` <span class="mark">${esc(m.label)}</span>` : "") + `</span>` +
         (opts.here && id === opts.here ? ` <span class="badge neutral">agent here</span>` : "") +
@@ -323,7 +323,7 @@
       });
       html += `</ol></li>`;
     });
-    html += `</ol></div><div class="world" id="world"></div></div></div></section>`;
+    html += `</ol>${t.plan.steps.length ? "" : `<p class="muted">No primitive plan: ${t.error ? "the transfer failed." : "this system makes none."}</p>`}</div><div class="world" id="world"></div></div></div></section>`;
     return html;
   }
 
@@ -361,7 +361,7 @@
     let cur = "", focus = [];
     if (p.kind === "start") {
       $("#step-pos").textContent = `Before the first step (0 of ${total})`;
-      cur = `<div class="muted">The target scene before the activity. Press Next (→) to run the first primitive.</div>`;
+      cur = `<div class="muted">The target scene before the activity.${total ? " Press Next (→) to run the first primitive." : ""}</div>`;
     } else {
       const step = plan.steps[p.step];
       $("#step-pos").textContent = `Step ${p.step + 1} of ${plan.steps.length} · position ${k} of ${total}`;
