@@ -22,7 +22,7 @@ pub mod backend;
 pub mod bench;
 pub mod data;
 pub mod engine;
-// TEMP pub mod eval;
+pub mod eval;
 pub mod index;
 pub mod report;
 pub mod retrieval;

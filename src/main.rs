@@ -18,10 +18,12 @@ struct Cli {
 enum Command {
     /// Transfer an action sequence to a target space (the paper's pipeline).
     Transfer(Box<cli::transfer::Args>),
+    /// Decompose a target sequence into move/take/drop/interact primitives and execute them.
+    Decompose(cli::decompose::Args),
     /// Run the paper's evaluation: every variant on every pair, judged.
-    // TEMP Eval(Box<cli::eval::Args>),
+    Eval(Box<cli::eval::Args>),
     /// Write an evaluation run as one self-contained HTML page.
-    // TEMP Report(cli::report::Args),
+    Report(cli::report::Args),
     /// List, pull and verify models in the local model store.
     Models(cli::models::Args),
     /// Generate text (or a JSON document) with a local GGUF model.
@@ -38,8 +40,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Transfer(args) => cli::transfer::run(*args),
-        // TEMP Command::Eval(args) => cli::eval::run(*args),
-        // TEMP Command::Report(args) => cli::report::run(args),
+        Command::Decompose(args) => cli::decompose::run(args),
+        Command::Eval(args) => cli::eval::run(*args),
+        Command::Report(args) => cli::report::run(args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),
         Command::Bench(args) => cli::bench::run(args),

@@ -4,9 +4,10 @@
 pub mod bench;
 pub mod common;
 pub mod data;
-// TEMP pub mod eval;
+pub mod decompose;
+pub mod eval;
 pub mod generate;
 pub mod index;
 pub mod models;
-// TEMP pub mod report;
+pub mod report;
 pub mod transfer;

@@ -12,11 +12,11 @@
 //! replays the executor's recorded changes for the stepper; it computes no verdict itself.
 
 pub mod page;
-// TEMP pub mod run;
+pub mod run;
 pub mod view;
 
 pub use page::Page;
-// TEMP pub use run::run_html;
+pub use run::run_html;
 pub use view::TransferView;
 
 use crate::transfer::result::TransferResult;

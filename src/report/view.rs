@@ -222,8 +222,17 @@ impl TransferView {
             result.common_property.as_ref(),
             result.target_property.as_ref(),
         );
-        // TEMP view.plan = PlanView::of(&result.execution);
-        // TEMP refinements
+        view.plan = PlanView::of(&result.execution);
+        view.refinements = result
+            .refinements
+            .iter()
+            .map(|a| RefinementView {
+                round: a.round,
+                steps: a.execution.steps.len(),
+                executable_steps: a.execution.executable_steps,
+                first_failure: a.execution.first_failure().map(Finding::to_string),
+            })
+            .collect();
 
         view.calls = result
             .calls

@@ -403,7 +403,7 @@ impl WorldState {
                     && self.objects.get(carrier.as_str()).and_then(|o| o.open) == Some(false)
             })
             .map(|(carrier, _)| carrier)
-            .last()
+            .next_back()
     }
 
     pub fn is_open(&self, id: &str) -> Option<bool> {

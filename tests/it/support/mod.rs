@@ -5,4 +5,5 @@ pub mod browser;
 pub mod data;
 pub mod embed;
 pub mod models;
+pub mod retrieval;
 pub mod store;
