@@ -77,19 +77,25 @@ impl KvCache {
 
     /// A deep copy of the filled part, so the copy and the original can diverge.
     pub fn try_clone(&self) -> candle_core::Result<KvCache> {
+        self.try_clone_prefix(self.len)
+    }
+
+    /// A deep copy of the first `len` positions (all of them if fewer are filled).
+    pub fn try_clone_prefix(&self, len: usize) -> candle_core::Result<KvCache> {
+        let len = len.min(self.len);
         let layers = self
             .layers
             .iter()
             .map(|l| {
                 let take = |t: &Tensor| -> candle_core::Result<Tensor> {
-                    let cap = self.len.max(1).min(t.dim(1)?);
+                    let cap = len.max(1).min(t.dim(1)?);
                     let out = Tensor::zeros(
                         (self.kv_heads, cap, self.head_dim),
                         DType::F32,
                         &Device::Cpu,
                     )?;
-                    if self.len > 0 {
-                        out.slice_set(&t.narrow(1, 0, self.len)?.contiguous()?, 1, 0)?;
+                    if len > 0 {
+                        out.slice_set(&t.narrow(1, 0, len)?.contiguous()?, 1, 0)?;
                     }
                     Ok(out)
                 };
@@ -102,7 +108,7 @@ impl KvCache {
         let capacity = layers.first().map(|l| l.k.dims()[1]).unwrap_or(0);
         Ok(KvCache {
             layers,
-            len: self.len,
+            len,
             capacity,
             kv_heads: self.kv_heads,
             head_dim: self.head_dim,
