@@ -13,6 +13,8 @@
 //! - [`bench`]: `retask bench`: models × thread counts in child processes, beside llama.cpp.
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
+//! - [`eval`]: the paper's benchmark: every variant on the evaluation pairs, judged by rule
+//!   (and optionally by a judge model), tables, figure, resumable runs.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
 
@@ -20,6 +22,7 @@ pub mod backend;
 pub mod bench;
 pub mod data;
 pub mod engine;
+pub mod eval;
 pub mod index;
 pub mod retrieval;
 pub mod store;

@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Transfer an action sequence to a target space (the paper's pipeline).
     Transfer(Box<cli::transfer::Args>),
+    /// Run the paper's benchmark on a local model, judged automatically (and compare, merge).
+    Eval(Box<cli::eval::Args>),
     /// List, pull and verify models in the local model store.
     Models(cli::models::Args),
     /// Generate text (or a JSON document) with a local GGUF model.
@@ -34,6 +36,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Transfer(args) => cli::transfer::run(*args),
+        Command::Eval(args) => cli::eval::run(*args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),
         Command::Bench(args) => cli::bench::run(args),

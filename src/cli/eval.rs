@@ -174,9 +174,10 @@ fn open_databases(
         )?
         .progress_chars("=> "),
     );
-    let (databases, _) = backend::open_retrieval(
+    let store = backend::open_store(args.model.store.home.as_deref())?;
+    let (databases, _) = retask::retrieval::open_in_store(
+        &store,
         &args.embedder,
-        args.model.store.home.as_deref(),
         dataset,
         threads,
         &mut |p: BuildProgress| {
@@ -206,7 +207,11 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
     let spec = args.model.spec();
     let threads = spec.thread_count();
     let needs_model = systems.iter().any(|s| s.variant().is_some());
-    let mut model = if needs_model { Some(load(&spec)?) } else { None };
+    let mut model = if needs_model {
+        Some(load(&spec)?)
+    } else {
+        None
+    };
     let databases = if systems
         .iter()
         .any(|s| s.variant().is_some_and(|v| v.uses_retrieval()))

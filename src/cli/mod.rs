@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod common;
 pub mod data;
+pub mod eval;
 pub mod generate;
 pub mod index;
 pub mod models;

@@ -34,8 +34,8 @@ use crate::transfer::stages::CoreActivity;
 
 /// Words of a reference activity that are never its nouns.
 const STOP_WORDS: &[&str] = &[
-    "a", "an", "the", "and", "with", "of", "in", "on", "into", "onto", "some", "for", "to",
-    "from", "at", "by",
+    "a", "an", "the", "and", "with", "of", "in", "on", "into", "onto", "some", "for", "to", "from",
+    "at", "by",
 ];
 
 /// The executor action a verb is a form of.
@@ -164,8 +164,7 @@ pub fn matches_reference(
     let verb = verb_lemma(&predicted.verb);
     let group = action_of(&predicted.verb).map(Action::group);
     let is_verb_match = |w: &str| {
-        verb_lemma(w) == verb
-            || (group.is_some() && action_of(w).map(Action::group) == group)
+        verb_lemma(w) == verb || (group.is_some() && action_of(w).map(Action::group) == group)
     };
     let verb_match = reference_words.iter().any(|w| is_verb_match(w));
     // The reference's nouns: its words but stop words, its first word (its verb) and words
@@ -173,9 +172,7 @@ pub fn matches_reference(
     let nouns: Vec<&str> = reference_words
         .iter()
         .enumerate()
-        .filter(|(i, w)| {
-            *i > 0 && !STOP_WORDS.contains(&w.as_str()) && action_of(w).is_none()
-        })
+        .filter(|(i, w)| *i > 0 && !STOP_WORDS.contains(&w.as_str()) && action_of(w).is_none())
         .map(|(_, w)| w.as_str())
         .collect();
     let predicted_words = words(&predicted.noun);

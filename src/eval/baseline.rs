@@ -140,6 +140,9 @@ mod tests {
             replace_words("Slice the Steaks on the pan", "steak", "tofu"),
             "Slice the tofu on the pan"
         );
-        assert_eq!(replace_words("Pancake in pan", "pan", "pot"), "Pancake in pot");
+        assert_eq!(
+            replace_words("Pancake in pan", "pan", "pot"),
+            "Pancake in pot"
+        );
     }
 }

@@ -166,9 +166,7 @@ impl<'a> Judge<'a> {
     pub fn executable(execution: &Execution) -> ExecVerdict {
         let mut failure_kinds: BTreeMap<String, usize> = BTreeMap::new();
         for finding in execution.failures() {
-            *failure_kinds
-                .entry(kind_name(&finding.kind))
-                .or_default() += 1;
+            *failure_kinds.entry(kind_name(&finding.kind)).or_default() += 1;
         }
         ExecVerdict {
             pass: execution.executable && !execution.steps.is_empty(),
@@ -193,8 +191,7 @@ impl<'a> Judge<'a> {
         let used = Judge::used_objects(target, sequence);
         let roles = self.roles(requirements, pair, &used);
         let executable = execution.map(Judge::executable);
-        let success =
-            grounded.pass && roles.pass && executable.as_ref().is_none_or(|e| e.pass);
+        let success = grounded.pass && roles.pass && executable.as_ref().is_none_or(|e| e.pass);
         Verdict {
             grounded,
             roles,

@@ -243,8 +243,9 @@ pub fn compare(dirs: &[PathBuf]) -> Result<String, EvalError> {
          activity |\n|---|---|---|---|---|---|---|---|\n",
     );
     let fmt = |r: &summary::Rate| {
-        r.percent()
-            .map_or("–".into(), |p| format!("{p:.1} ({}/{})", r.success, r.filtered))
+        r.percent().map_or("–".into(), |p| {
+            format!("{p:.1} ({}/{})", r.success, r.filtered)
+        })
     };
     for dir in dirs {
         let path = dir.join(SUMMARY_JSON);

@@ -60,7 +60,9 @@ pub fn success_svg(summary: &Summary) -> Result<String, String> {
                 .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))
                 .map_err(|e| e.to_string())?
                 .label(curve.system.label())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(2))
+                });
             chart
                 .draw_series(points.iter().map(|p| Circle::new(*p, 4, c.filled())))
                 .map_err(|e| e.to_string())?;
@@ -74,7 +76,11 @@ pub fn success_svg(summary: &Summary) -> Result<String, String> {
             let points: Vec<(f64, f64)> = centres.iter().copied().zip(paper.ranges).collect();
             let grey = RGBColor(0, 0, 0);
             chart
-                .draw_series(points.iter().map(|p| Cross::new(*p, 6, grey.stroke_width(2))))
+                .draw_series(
+                    points
+                        .iter()
+                        .map(|p| Cross::new(*p, 6, grey.stroke_width(2))),
+                )
                 .map_err(|e| e.to_string())?
                 .label("GPT-4o Property (RAG), paper, by range")
                 .legend(move |(x, y)| Cross::new((x + 11, y), 5, grey.stroke_width(2)));

@@ -12,9 +12,7 @@
 //! [`TextGenerator::generate_batch`].
 
 use crate::engine::json::parse_json_generation;
-use crate::engine::{
-    GenerateOptions, GenerateRequest, Message, SamplingOptions, TextGenerator,
-};
+use crate::engine::{GenerateOptions, GenerateRequest, Message, SamplingOptions, TextGenerator};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};

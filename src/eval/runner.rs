@@ -10,6 +10,8 @@
 //! made for the purpose, batched over the pairs of a batch.
 
 use crate::data::{Dataset, EvalPair};
+use crate::engine::json::parse_json_generation;
+use crate::engine::TextGenerator;
 use crate::eval::activity::judge_activity;
 use crate::eval::baseline;
 use crate::eval::error::EvalError;
@@ -20,13 +22,11 @@ use crate::eval::record::{
     FORMAT_VERSION,
 };
 use crate::eval::results::ResultsFile;
-use crate::engine::json::parse_json_generation;
-use crate::engine::TextGenerator;
 use crate::retrieval::RetrievalDatabases;
 use crate::transfer::context::PairContext;
 use crate::transfer::pipeline::{transfer_many, TransferOptions};
 use crate::transfer::result::TransferResult;
-use crate::transfer::stages::{CoreActivity, Stage};
+use crate::transfer::stages::CoreActivity;
 use crate::transfer::task::TransferTask;
 use crate::transfer::variant::Variant;
 use std::collections::BTreeMap;
@@ -251,7 +251,11 @@ pub fn run(
         .iter()
         .enumerate()
         .flat_map(|(i, p)| {
-            config.systems.iter().map(move |&s| (i, s, p)).collect::<Vec<_>>()
+            config
+                .systems
+                .iter()
+                .map(move |&s| (i, s, p))
+                .collect::<Vec<_>>()
         })
         .map(|(i, s, p)| (i, s, key(p, s, &identity_for(s, &models), config)))
         .collect();
@@ -302,18 +306,21 @@ pub fn run(
             .collect();
         for chunk in missing.chunks(config.batch_pairs.max(1)) {
             let chunk_pairs: Vec<&EvalPair> = chunk.iter().map(|&i| pairs[i]).collect();
-            let records = run_batch(
-                dataset,
-                &judge,
-                config,
-                &mut **generator,
-                identity,
-                models.databases,
-                models.judge.as_mut().map(|(g, id)| (&mut **g, &*id)),
-                &chunk_pairs,
-                &llm_systems,
-                &results,
-            )?;
+            let records =
+                run_batch(
+                    dataset,
+                    &judge,
+                    config,
+                    &mut **generator,
+                    identity,
+                    models.databases,
+                    models.judge.as_mut().map(
+                        |(g, id)| -> (&mut dyn TextGenerator, &ModelIdentity) { (&mut **g, &*id) },
+                    ),
+                    &chunk_pairs,
+                    &llm_systems,
+                    &results,
+                )?;
             for record in records {
                 if results.contains(&record.key) {
                     continue;
@@ -437,7 +444,7 @@ fn infer_core_activities(
             .ok();
         slots.push(call.is_some());
         if let Some(call) = call {
-            requests.push(call.request(&options.sampling_for(Stage::CoreActivity, 0)));
+            requests.push(call.request(&options.sampling));
         }
     }
     let generations = if requests.is_empty() {
@@ -528,11 +535,10 @@ fn run_batch(
         }
         if !need.is_empty() {
             let needed: Vec<&TransferTask> = need.iter().map(|&i| &tasks[i]).collect();
-            for (&i, (c, tokens, seconds)) in need.iter().zip(infer_core_activities(
-                generator,
-                &needed,
-                &config.transfer,
-            )) {
+            for (&i, (c, tokens, seconds)) in
+                need.iter()
+                    .zip(infer_core_activities(generator, &needed, &config.transfer))
+            {
                 direct_activity[i] = c;
                 direct_usage[i] = (tokens, seconds);
             }
@@ -544,11 +550,10 @@ fn run_batch(
         let task = &tasks[i];
         let requirements = judge.requirements(pair).expect("checked before the run");
         let products = product_names(task);
-        let per_variant: Vec<(Variant, Result<TransferResult, String>)> = match &outcome.tasks[i]
-        {
+        let per_variant: Vec<(Variant, Result<TransferResult, String>)> = match &outcome.tasks[i] {
             Ok(rs) => rs
                 .iter()
-                .map(|(v, r)| (*v, r.clone().map_err(|e| e.to_string())))
+                .map(|(v, r)| (*v, r.as_ref().cloned().map_err(|e| e.to_string())))
                 .collect(),
             Err(e) => variants.iter().map(|v| (*v, Err(e.to_string()))).collect(),
         };
@@ -612,7 +617,15 @@ fn run_batch(
     }
 
     if let Some((judge_model, judge_identity)) = procedure_judge {
-        add_procedure_verdicts(dataset, &tasks, pairs, &mut records, judge_model, judge_identity, config.seed);
+        add_procedure_verdicts(
+            dataset,
+            &tasks,
+            pairs,
+            &mut records,
+            judge_model,
+            judge_identity,
+            config.seed,
+        );
     }
     Ok(records)
 }

@@ -134,11 +134,51 @@ pub fn paper_rows() -> Vec<PaperRow> {
         target_actions: target,
     };
     vec![
-        row(System::Direct, [81.2, 90.0, 94.8], 90.4, 292, 323, (10.7, 7.6), (8.0, 6.2)),
-        row(System::Goal, [82.1, 96.7, 98.1], 94.3, 297, 315, (10.4, 7.4), (5.6, 5.0)),
-        row(System::GoalRag, [85.9, 96.3, 97.5], 94.5, 328, 347, (10.4, 7.1), (5.7, 4.8)),
-        row(System::Property, [94.0, 93.7, 97.3], 95.5, 299, 313, (10.3, 7.2), (4.0, 3.2)),
-        row(System::PropertyRag, [96.0, 95.9, 98.1], 97.0, 318, 328, (10.3, 7.2), (4.1, 2.8)),
+        row(
+            System::Direct,
+            [81.2, 90.0, 94.8],
+            90.4,
+            292,
+            323,
+            (10.7, 7.6),
+            (8.0, 6.2),
+        ),
+        row(
+            System::Goal,
+            [82.1, 96.7, 98.1],
+            94.3,
+            297,
+            315,
+            (10.4, 7.4),
+            (5.6, 5.0),
+        ),
+        row(
+            System::GoalRag,
+            [85.9, 96.3, 97.5],
+            94.5,
+            328,
+            347,
+            (10.4, 7.1),
+            (5.7, 4.8),
+        ),
+        row(
+            System::Property,
+            [94.0, 93.7, 97.3],
+            95.5,
+            299,
+            313,
+            (10.3, 7.2),
+            (4.0, 3.2),
+        ),
+        row(
+            System::PropertyRag,
+            [96.0, 95.9, 98.1],
+            97.0,
+            318,
+            328,
+            (10.3, 7.2),
+            (4.1, 2.8),
+        ),
     ]
 }
 
@@ -497,9 +537,8 @@ impl Summary {
             usage.judge_seconds += r.seconds.judge;
         }
         if usage.prompt_seconds > 0.0 {
-            usage.prompt_tokens_per_second = (usage.prompt_tokens - usage.reused_prompt_tokens)
-                as f64
-                / usage.prompt_seconds;
+            usage.prompt_tokens_per_second =
+                (usage.prompt_tokens - usage.reused_prompt_tokens) as f64 / usage.prompt_seconds;
         }
         if usage.decode_seconds > 0.0 {
             usage.generated_tokens_per_second =
@@ -536,9 +575,10 @@ impl Summary {
                 .and_then(|r| r.total.percent())
         };
         if let Some(base) = rate(System::RuleBaseline) {
-            let best = System::ALL[..5].iter().filter_map(|&s| rate(s)).fold(None, |m: Option<f64>, v| {
-                Some(m.map_or(v, |m| m.max(v)))
-            });
+            let best = System::ALL[..5]
+                .iter()
+                .filter_map(|&s| rate(s))
+                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
             if let Some(best) = best {
                 if base >= best - 10.0 {
                     notes.push(format!(
@@ -550,7 +590,12 @@ impl Summary {
                 }
             }
         }
-        let filtered: usize = table.rows.iter().map(|r| r.total.filtered).max().unwrap_or(0);
+        let filtered: usize = table
+            .rows
+            .iter()
+            .map(|r| r.total.filtered)
+            .max()
+            .unwrap_or(0);
         if filtered < 100 {
             notes.push(format!(
                 "At most {filtered} filtered pairs per system: each rate has a 95% interval of \

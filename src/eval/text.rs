@@ -107,7 +107,12 @@ pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
     let said: Vec<String> = words(text).iter().map(|w| noun_lemma(w)).collect();
     let mut by_length: Vec<(&'a str, Vec<String>)> = names
         .iter()
-        .map(|n| (*n, words(n).iter().map(|w| noun_lemma(w)).collect::<Vec<_>>()))
+        .map(|n| {
+            (
+                *n,
+                words(n).iter().map(|w| noun_lemma(w)).collect::<Vec<_>>(),
+            )
+        })
         .filter(|(_, w)| !w.is_empty())
         .collect();
     by_length.sort_by(|a, b| b.1.len().cmp(&a.1.len()));

@@ -28,7 +28,7 @@ use serde::Serialize;
 use std::sync::OnceLock;
 
 /// The templates, by file name, as compiled in.
-const TEMPLATES: &[(&str, &str)] = &[
+pub const TEMPLATES: &[(&str, &str)] = &[
     ("system.jinja", include_str!("../../prompts/system.jinja")),
     ("source.jinja", include_str!("../../prompts/source.jinja")),
     (

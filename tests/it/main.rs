@@ -15,6 +15,8 @@ mod embed_reference;
 mod engine_batch;
 mod engine_models;
 mod engine_reference;
+mod eval_judge;
+mod eval_run;
 mod index_vector;
 mod json_constrained;
 mod retrieval_databases;

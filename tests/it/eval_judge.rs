@@ -1,0 +1,274 @@
+//! The rule judge, the activity judgements and the rule baseline on hand-made sequences over a
+//! real pair of the dataset: for each criterion a sequence that passes and one that fails for
+//! the reason the criterion names.
+
+use retask::data::{Dataset, EvalPair};
+use retask::eval::activity::{feasibility, matches_reference};
+use retask::eval::baseline;
+use retask::eval::judge::Judge;
+use retask::transfer::executor::execute;
+use retask::transfer::plan::{Action, Plan, Primitive, StepPlan};
+use retask::transfer::stages::{CoreActivity, Decision, TargetSequence, TargetStep};
+use retask::transfer::task::TransferTask;
+use std::collections::BTreeMap;
+use std::sync::OnceLock;
+
+/// "Make deep fried dish": potatoes and squid rings fried in a pan; at level 100 every source
+/// object is in the target.
+const PAIR: &str = "002c3b5c-ed86-4af3-99a1-4b497b7c8a86@100";
+
+fn dataset() -> &'static Dataset {
+    static DATA: OnceLock<Dataset> = OnceLock::new();
+    DATA.get_or_init(|| Dataset::load_default().expect("the committed dataset loads"))
+}
+
+fn pair() -> EvalPair {
+    dataset().pair(PAIR).expect("pair exists").clone()
+}
+
+/// The pair with the named objects removed from its target scene.
+fn without(names: &[&str]) -> (EvalPair, TransferTask) {
+    let mut pair = pair();
+    pair.target_scene
+        .nodes
+        .retain(|n| !names.contains(&n.name.as_str()));
+    let ids: Vec<String> = pair.target_scene.nodes.iter().map(|n| n.id.clone()).collect();
+    pair.target_scene
+        .edges
+        .retain(|e| ids.contains(&e.from) && ids.contains(&e.to));
+    let task = TransferTask::from_eval_pair(dataset(), &pair).expect("still a valid task");
+    (pair, task)
+}
+
+fn step(text: &str, objects: &[&str]) -> TargetStep {
+    TargetStep {
+        source: None,
+        decision: Decision::Modify,
+        text: text.to_owned(),
+        objects: objects.iter().map(|s| s.to_string()).collect(),
+        makes: Vec::new(),
+    }
+}
+
+/// A sequence a careful reader accepts: every role filled with an object the kitchen has.
+fn good_sequence() -> TargetSequence {
+    TargetSequence {
+        steps: vec![
+            step("Peel and chop the potatoes", &["potato", "knife", "cutting_board"]),
+            step("Coat the squid rings in flour", &["squid", "flour", "bowl"]),
+            step("Heat oil in the frying pan on the stove", &["oil", "frying_pan", "stove"]),
+            step("Fry the potatoes and the squid", &["potato", "squid", "frying_pan"]),
+        ],
+    }
+}
+
+fn verdict(
+    pair: &EvalPair,
+    task: &TransferTask,
+    sequence: &TargetSequence,
+) -> retask::eval::Verdict {
+    let judge = Judge::new(dataset());
+    let requirements = judge.requirements(pair).expect("requirements exist");
+    judge.judge(
+        pair,
+        requirements,
+        &task.source_scene,
+        &task.target_scene,
+        sequence,
+        &BTreeMap::new(),
+        None,
+    )
+}
+
+#[test]
+fn a_sequence_with_available_objects_filling_every_role_passes_grounded_and_roles() {
+    let pair = pair();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).unwrap();
+    let v = verdict(&pair, &task, &good_sequence());
+    assert!(v.grounded.pass, "{:?}", v.grounded.problems);
+    assert!(v.roles.pass, "{:?}", v.roles.roles);
+    assert!(v.success, "no plan given: success is grounded and roles");
+    let fat = v.roles.roles.iter().find(|r| r.role == "fat").unwrap();
+    assert_eq!(fat.filled_by.as_deref(), Some("oil"));
+}
+
+#[test]
+fn grounded_fails_on_an_object_the_target_lacks_named_in_the_text_or_listed_by_id() {
+    let (pair, task) = without(&["frying pan"]);
+    let mut sequence = good_sequence();
+    sequence.steps[2] = step("Heat oil in the frying pan on the stove", &["oil", "stove"]);
+    let v = verdict(&pair, &task, &sequence);
+    assert!(!v.grounded.pass);
+    assert!(
+        v.grounded.problems.iter().any(|p| p.contains("`frying pan`")),
+        "{:?}",
+        v.grounded.problems
+    );
+
+    let pair = self::pair();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).unwrap();
+    let mut sequence = good_sequence();
+    sequence.steps[0].objects.push("pan_7".into());
+    let v = verdict(&pair, &task, &sequence);
+    assert!(!v.grounded.pass);
+    assert!(v.grounded.problems[0].contains("`pan_7`"), "{:?}", v.grounded.problems);
+    // A product is grounded from the step that makes it on, not before.
+    let mut sequence = good_sequence();
+    sequence.steps[1].objects.push("made:batter".into());
+    sequence.steps[2].objects.push("made:batter".into());
+    sequence.steps[2].makes.push("made:batter".into());
+    let v = verdict(&pair, &task, &sequence);
+    assert_eq!(v.grounded.problems.len(), 1, "{:?}", v.grounded.problems);
+    assert!(v.grounded.problems[0].starts_with("step 2 "));
+}
+
+#[test]
+fn roles_fail_when_a_required_role_is_left_unfilled_and_accept_a_substitute() {
+    let pair = pair();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).unwrap();
+    let mut sequence = good_sequence();
+    sequence.steps[2] = step("Heat the frying pan on the stove", &["frying_pan", "stove"]);
+    let v = verdict(&pair, &task, &sequence);
+    assert!(v.grounded.pass, "{:?}", v.grounded.problems);
+    assert!(!v.roles.pass);
+    let unfilled: Vec<&str> = v
+        .roles
+        .roles
+        .iter()
+        .filter(|r| r.filled_by.is_none())
+        .map(|r| r.role.as_str())
+        .collect();
+    assert_eq!(unfilled, ["fat"]);
+    assert!(!v.success);
+
+    // The wok is an acceptable frying vessel.
+    let (pair, task) = without(&["frying pan"]);
+    let mut sequence = good_sequence();
+    sequence.steps[2] = step("Heat oil in the wok on the stove", &["oil", "wok", "stove"]);
+    sequence.steps[3] = step("Fry the potatoes and the squid", &["potato", "squid", "wok"]);
+    let v = verdict(&pair, &task, &sequence);
+    assert!(v.grounded.pass && v.roles.pass, "{v:?}");
+}
+
+#[test]
+fn executable_follows_the_executor_and_counts_failure_kinds() {
+    let pair = pair();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).unwrap();
+    let plan = |primitives: Vec<Primitive>| Plan {
+        steps: vec![StepPlan {
+            step: 0,
+            description: "Take a potato from the cabinet".into(),
+            makes: Vec::new(),
+            primitives,
+        }],
+    };
+    let good = plan(vec![
+        Primitive::move_to("cabinet"),
+        Primitive::interact("cabinet", Action::Open),
+        Primitive::take("potato"),
+    ]);
+    let verdict = Judge::executable(&execute(&task.target_scene, &good));
+    assert!(verdict.pass, "{:?}", verdict.first_failure);
+    assert_eq!(verdict.exec_share, Some(1.0));
+    assert!(verdict.failure_kinds.is_empty());
+
+    // Taking from a closed cabinet, from afar.
+    let bad = plan(vec![Primitive::take("potato")]);
+    let verdict = Judge::executable(&execute(&task.target_scene, &bad));
+    assert!(!verdict.pass);
+    assert_eq!(verdict.exec_share, Some(0.0));
+    assert_eq!(verdict.failure_kinds.get("unmet_precondition"), Some(&1), "{verdict:?}");
+    assert!(verdict.first_failure.is_some());
+    // No steps at all is not an executable transfer.
+    let empty = Judge::executable(&execute(&task.target_scene, &Plan::default()));
+    assert!(!empty.pass);
+}
+
+#[test]
+fn a_predicted_activity_is_feasible_only_where_the_target_can_host_it() {
+    let c = |verb: &str, noun: &str| CoreActivity {
+        verb: verb.into(),
+        noun: noun.into(),
+    };
+    let requirements = &dataset().requirements[&pair().source_video];
+    let pair = pair();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).unwrap();
+    let check = |pair: &EvalPair, task: &TransferTask, activity: &CoreActivity| {
+        feasibility(
+            activity,
+            &task.source_scene,
+            &task.target_scene,
+            pair,
+            requirements,
+            dataset(),
+        )
+    };
+    assert_eq!(check(&pair, &task, &c("fry", "squid")), Ok(()));
+    // No squid, but shrimp fills the seafood role.
+    let (p, t) = without(&["squid"]);
+    assert_eq!(check(&p, &t, &c("fry", "squid")), Ok(()));
+    // No seafood of any kind and no fish: the role cannot be filled.
+    let (p, t) = without(&["squid", "shrimp", "fish", "liver", "meat", "ham", "sausage"]);
+    let err = check(&p, &t, &c("fry", "squid")).unwrap_err();
+    assert!(err.contains("seafood"), "{err}");
+    // Nothing that heats: frying is impossible whatever is fried.
+    let (p, t) = without(&["stove", "microwave"]);
+    let err = check(&p, &t, &c("fry", "potato")).unwrap_err();
+    assert!(err.contains("heats"), "{err}");
+    // A verb the executor does not know needs nothing.
+    assert_eq!(check(&p, &t, &c("serve", "potato")), Ok(()));
+}
+
+#[test]
+fn a_predicted_activity_matches_the_reference_by_base_form_action_group_and_class() {
+    let lexicon = &dataset().lexicon;
+    let reference = "fry potatoes and squid rings";
+    let c = |verb: &str, noun: &str| CoreActivity {
+        verb: verb.into(),
+        noun: noun.into(),
+    };
+    assert_eq!(matches_reference(&c("fry", "potato"), reference, lexicon), (true, true));
+    assert_eq!(matches_reference(&c("frying", "squid"), reference, lexicon), (true, true));
+    // Cooking is frying's action group; shrimp is squid's lexicon class.
+    assert_eq!(matches_reference(&c("cook", "shrimp"), reference, lexicon), (true, true));
+    assert_eq!(matches_reference(&c("use", "phone"), reference, lexicon), (false, false));
+    assert_eq!(matches_reference(&c("wash", "potato"), reference, lexicon), (false, true));
+}
+
+#[test]
+fn the_rule_baseline_keeps_substitutes_and_drops_what_it_cannot_place() {
+    let (pair, task) = without(&["potato"]);
+    let sequence = baseline::transfer(
+        &task.source_sequence,
+        &task.source_scene,
+        &task.target_scene,
+        &dataset().lexicon,
+    );
+    assert_eq!(sequence.steps.len(), task.source_sequence.len());
+    let chop = sequence
+        .steps
+        .iter()
+        .find(|s| task.source_sequence[s.source.unwrap()] == "Chop potatoes")
+        .unwrap();
+    // Carrot is the target's first root vegetable.
+    assert_eq!(chop.decision, Decision::Modify);
+    assert_eq!(chop.text, "Chop carrot");
+    assert_eq!(chop.objects, ["carrot"]);
+    // Every object the baseline lists is a target object: it is grounded by construction.
+    let v = verdict(&pair, &task, &sequence);
+    assert!(v.grounded.pass, "{:?}", v.grounded.problems);
+
+    let (_, task) = without(&["phone"]);
+    let sequence = baseline::transfer(
+        &task.source_sequence,
+        &task.source_scene,
+        &task.target_scene,
+        &dataset().lexicon,
+    );
+    let phone = sequence
+        .steps
+        .iter()
+        .find(|s| task.source_sequence[s.source.unwrap()] == "Use Phone")
+        .unwrap();
+    assert_eq!(phone.decision, Decision::Drop, "no other device in the target");
+}

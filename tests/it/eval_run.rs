@@ -1,0 +1,368 @@
+//! A real small evaluation (SmolLM2, the five variants and the rule baseline, real retrieval
+//! databases): summary tables, figure and summary.json agree with results.jsonl; a run killed
+//! with SIGKILL and resumed gives the same records as an uninterrupted one; shards merged
+//! equal one run.
+
+use crate::support::models::{llm, model_path, SMOLLM2};
+use crate::support::embed::default_embedder;
+use retask::data::Dataset;
+use retask::retrieval::RetrievalDatabases;
+use retask::eval::results::{read_records, RESULTS_FILE};
+use retask::eval::summary::{range_of, Filter};
+use retask::eval::{
+    self, EvalConfig, EvalRecord, ModelIdentity, Models, RunInfo, Selection, Shard, Summary,
+    System,
+};
+use retask::transfer::pipeline::TransferOptions;
+use std::path::Path;
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+/// Pairs of the small run: one source video at its six inclusion levels.
+const LIMIT: usize = 6;
+
+fn dataset() -> &'static Dataset {
+    static DATA: OnceLock<Dataset> = OnceLock::new();
+    DATA.get_or_init(|| Dataset::load_default().unwrap())
+}
+
+/// What `retask eval --rounds 1 --seed 42` runs with.
+/// The retrieval databases of the committed dataset, built once.
+fn databases() -> &'static RetrievalDatabases {
+    static DATABASES: OnceLock<RetrievalDatabases> = OnceLock::new();
+    DATABASES.get_or_init(|| {
+        RetrievalDatabases::build(
+            dataset(),
+            std::sync::Arc::new(default_embedder(2)),
+            &mut |_| {},
+        )
+        .unwrap()
+    })
+}
+
+fn options() -> TransferOptions {
+    TransferOptions {
+        sampling: retask::engine::SamplingOptions {
+            seed: 42,
+            ..retask::transfer::pipeline::default_sampling()
+        },
+        refinement_rounds: 1,
+        ..TransferOptions::default()
+    }
+}
+
+fn config(out: &Path, systems: Vec<System>, selection: Selection) -> EvalConfig {
+    EvalConfig {
+        systems,
+        selection,
+        seed: 42,
+        out: out.to_owned(),
+        batch_pairs: 3,
+        transfer: options(),
+        prompt_hash: eval::prompt_hash(),
+    }
+}
+
+fn run_info(identity: &ModelIdentity, systems: Vec<System>, pairs: usize) -> RunInfo {
+    RunInfo {
+        command: "test".into(),
+        model: identity.id.clone(),
+        model_sha256: identity.sha256.clone(),
+        seed: 42,
+        prompt_hash: eval::prompt_hash(),
+        machine: eval::cpu_model(),
+        threads: 2,
+        pairs,
+        systems,
+        ..RunInfo::default()
+    }
+}
+
+struct SmallRun {
+    dir: tempfile::TempDir,
+    identity: ModelIdentity,
+    records: Vec<EvalRecord>,
+    summary: Summary,
+}
+
+/// The small run, in process, once.
+fn small_run() -> &'static SmallRun {
+    static RUN: OnceLock<SmallRun> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let identity = ModelIdentity {
+            id: SMOLLM2.into(),
+            sha256: eval::sha256_file(&model_path(SMOLLM2)).unwrap(),
+        };
+        let selection = Selection {
+            limit: Some(LIMIT),
+            ..Selection::default()
+        };
+        let config = config(dir.path(), System::ALL.to_vec(), selection);
+        let mut model = llm(SMOLLM2);
+        let mut calls = 0;
+        let outcome = eval::run(
+            dataset(),
+            &config,
+            Models {
+                generator: Some((&mut *model, identity.clone())),
+                databases: Some(databases()),
+                judge: None,
+            },
+            &mut |_| calls += 1,
+        )
+        .unwrap();
+        assert_eq!(outcome.made, LIMIT * System::ALL.len());
+        assert_eq!(calls, outcome.made + 1, "progress after every record");
+        let info = run_info(&identity, System::ALL.to_vec(), LIMIT);
+        let summary = eval::write_summary(dir.path(), &info, None).unwrap();
+        let (records, torn) = read_records(&dir.path().join(RESULTS_FILE)).unwrap();
+        assert!(torn.is_none());
+        SmallRun {
+            dir,
+            identity,
+            records,
+            summary,
+        }
+    })
+}
+
+#[test]
+fn the_summary_tables_and_figure_agree_with_the_records() {
+    let run = small_run();
+    assert_eq!(run.records.len(), LIMIT * System::ALL.len());
+    for filter in [Filter::Requirements, Filter::Predicted] {
+        let table = run.summary.success.iter().find(|t| t.filter == filter).unwrap();
+        for row in &table.rows {
+            let mine: Vec<&EvalRecord> = run
+                .records
+                .iter()
+                .filter(|r| r.key.system == row.system && filter.passes(r))
+                .collect();
+            assert_eq!(row.total.filtered, mine.len(), "{:?} {filter:?}", row.system);
+            assert_eq!(
+                row.total.success,
+                mine.iter().filter(|r| r.verdict.success).count()
+            );
+            for (i, cell) in row.ranges.iter().enumerate() {
+                let n = mine.iter().filter(|r| range_of(r.inclusion_ratio) == i).count();
+                assert_eq!(cell.filtered, n);
+            }
+        }
+    }
+    for record in &run.records {
+        // Success is exactly the conjunction of the criteria.
+        let v = &record.verdict;
+        let expected =
+            v.grounded.pass && v.roles.pass && v.executable.as_ref().is_none_or(|e| e.pass);
+        assert_eq!(v.success, expected && record.error.is_none(), "{:?}", record.key);
+        if record.key.system == System::RuleBaseline {
+            assert!(record.baseline.is_some() && v.executable.is_none());
+        } else if record.error.is_none() {
+            let t = record.transfer.as_ref().unwrap();
+            assert_eq!(record.target_actions, t.target_sequence.performed().count());
+            assert!(record.activity.is_some(), "{:?}: every variant has a C", record.key);
+        }
+    }
+    let text = std::fs::read_to_string(run.dir.path().join(eval::SUMMARY_JSON)).unwrap();
+    let parsed: Summary = serde_json::from_str(&text).unwrap();
+    assert_eq!(&parsed, &run.summary);
+    let md = std::fs::read_to_string(run.dir.path().join(eval::SUMMARY_MD)).unwrap();
+    for system in System::ALL {
+        assert!(md.contains(system.label()), "{} missing from summary.md", system.label());
+    }
+    assert!(md.contains("GPT-4o Property (RAG) (paper) | 96.0 | 95.9 | 98.1 | 97.0 (318 / 328)"));
+    let svg = std::fs::read_to_string(run.dir.path().join(eval::FIGURE_SVG)).unwrap();
+    assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(80)]);
+    assert!(svg.contains("inclusion ratio") && svg.contains("Property (RAG)"));
+    // The records' JSON Schema accepts every line.
+    let schema = EvalRecord::json_schema();
+    let validator = jsonschema::validator_for(&schema).unwrap();
+    for line in std::fs::read_to_string(run.dir.path().join(RESULTS_FILE))
+        .unwrap()
+        .lines()
+    {
+        let value: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert!(validator.is_valid(&value));
+    }
+}
+
+#[test]
+fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
+    let run = small_run();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap().to_owned();
+    let args = [
+        "eval",
+        "--model",
+        SMOLLM2,
+        "--limit",
+        "6",
+        "--batch",
+        "3",
+        "--rounds",
+        "1",
+        "--threads",
+        "2",
+        "--out",
+        &out,
+    ];
+    let results = dir.path().join(RESULTS_FILE);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill it once the first LLM record is on disk (the baseline's come first, at once).
+    let deadline = Instant::now() + Duration::from_secs(1200);
+    loop {
+        let llm_lines = std::fs::read_to_string(&results)
+            .unwrap_or_default()
+            .lines()
+            .filter(|l| !l.contains("\"rule-baseline\""))
+            .count();
+        if llm_lines > 0 || Instant::now() > deadline {
+            break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the run ended before it could be killed: {status}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let (partial, _) = read_records(&results).unwrap();
+    assert!(partial.len() < run.records.len(), "killed before the end");
+    let status = Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let (mut resumed, torn) = read_records(&results).unwrap();
+    assert!(torn.is_none());
+    resumed.sort_by(|a, b| a.key.cmp(&b.key));
+    let mut expected = run.records.clone();
+    expected.sort_by(|a, b| a.key.cmp(&b.key));
+    assert_eq!(resumed.len(), expected.len(), "nothing lost or duplicated");
+    for (a, b) in resumed.iter().zip(&expected) {
+        assert_eq!(a.without_timings(), b.without_timings(), "{:?}", a.key);
+    }
+    let info = eval::read_run(dir.path()).unwrap().unwrap();
+    assert_eq!(info.model_sha256, run.identity.sha256);
+}
+
+#[test]
+fn shards_merged_equal_one_run() {
+    // The baseline needs no model, so twelve pairs cost nothing; the merge logic is the same
+    // for every system.
+    let systems = vec![System::RuleBaseline];
+    let none = ModelIdentity {
+        id: eval::runner::NO_MODEL.into(),
+        sha256: eval::runner::NO_MODEL.into(),
+    };
+    let run_into = |dir: &Path, shard: Option<Shard>| {
+        let selection = Selection {
+            limit: Some(12),
+            shard,
+            ..Selection::default()
+        };
+        let outcome = eval::run(
+            dataset(),
+            &config(dir, systems.clone(), selection),
+            Models {
+                generator: None,
+                databases: None,
+                judge: None,
+            },
+            &mut |_| {},
+        )
+        .unwrap();
+        eval::write_summary(dir, &run_info(&none, systems.clone(), outcome.selected_pairs), None)
+            .unwrap()
+    };
+    let whole = tempfile::tempdir().unwrap();
+    let one = run_into(whole.path(), None);
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let first = run_into(a.path(), Some("1/2".parse().unwrap()));
+    let second = run_into(b.path(), Some("2/2".parse().unwrap()));
+    assert_eq!(first.records + second.records, one.records);
+    let merged_dir = tempfile::tempdir().unwrap();
+    let merged = eval::merge(
+        &[a.path().to_owned(), b.path().to_owned()],
+        merged_dir.path(),
+        "test",
+    )
+    .unwrap();
+    assert_eq!(merged.success, one.success);
+    assert_eq!(merged.criteria, one.criteria);
+    assert_eq!(merged.curves, one.curves);
+    assert_eq!(merged.run.pairs, 12);
+    // Runs of another seed are refused.
+    let other = tempfile::tempdir().unwrap();
+    let mut info = run_info(&none, systems.clone(), 6);
+    info.seed = 7;
+    std::fs::write(
+        other.path().join(eval::RUN_FILE),
+        serde_json::to_string(&info).unwrap(),
+    )
+    .unwrap();
+    let err = eval::merge(
+        &[a.path().to_owned(), other.path().to_owned()],
+        tempfile::tempdir().unwrap().path(),
+        "test",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("seed"), "{err}");
+    assert!("0/2".parse::<Shard>().is_err() && "3/2".parse::<Shard>().is_err());
+}
+
+#[test]
+fn a_torn_last_line_is_cut_off_and_redone() {
+    let dir = tempfile::tempdir().unwrap();
+    let systems = vec![System::RuleBaseline];
+    let none_config = config(
+        dir.path(),
+        systems.clone(),
+        Selection {
+            limit: Some(6),
+            ..Selection::default()
+        },
+    );
+    let models = || Models {
+        generator: None,
+        databases: None,
+        judge: None,
+    };
+    eval::run(dataset(), &none_config, models(), &mut |_| {}).unwrap();
+    let path = dir.path().join(RESULTS_FILE);
+    let full = std::fs::read_to_string(&path).unwrap();
+    // Keep four records and half of the fifth, as a power cut would.
+    let lines: Vec<&str> = full.split_inclusive('\n').collect();
+    let torn = format!("{}{}", lines[..4].concat(), &lines[4][..lines[4].len() / 2]);
+    std::fs::write(&path, torn).unwrap();
+    let outcome = eval::run(dataset(), &none_config, models(), &mut |_| {}).unwrap();
+    assert_eq!((outcome.resumed, outcome.made), (4, 2));
+    let (records, torn) = read_records(&path).unwrap();
+    assert!(torn.is_none());
+    let (before, _) = {
+        std::fs::write(dir.path().join("full.jsonl"), &full).unwrap();
+        read_records(&dir.path().join("full.jsonl")).unwrap()
+    };
+    let strip = |rs: Vec<EvalRecord>| {
+        let mut v: Vec<EvalRecord> = rs.into_iter().map(|r| r.without_timings()).collect();
+        v.sort_by(|a, b| a.key.cmp(&b.key));
+        v
+    };
+    assert_eq!(strip(records), strip(before));
+    // A complete line that is not a record is an error naming the file and line.
+    std::fs::write(&path, format!("{}not json\n", lines[0])).unwrap();
+    let err = eval::run(dataset(), &none_config, models(), &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("results.jsonl:2:"), "{err}");
+}
