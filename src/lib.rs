@@ -13,7 +13,8 @@
 //! - [`bench`]: `retask bench`: models × thread counts in child processes, beside llama.cpp.
 //! - [`data`]: the Goalstep-Spatial dataset: records, scene graphs, lexicon, evaluation pairs.
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
-//! - [`eval`]: `retask eval`, the paper's benchmark, judged automatically.
+//! - [`eval`]: the paper's benchmark: every variant on the evaluation pairs, judged by rule
+//!   (and optionally by a judge model), tables, figure, resumable runs.
 //! - [`report`]: self-contained HTML pages of an evaluation run or of one transfer.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.

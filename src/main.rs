@@ -20,7 +20,7 @@ enum Command {
     Transfer(Box<cli::transfer::Args>),
     /// Decompose a target sequence into move/take/drop/interact primitives and execute them.
     Decompose(cli::decompose::Args),
-    /// Run the paper's evaluation: every variant on every pair, judged.
+    /// Run the paper's benchmark on a local model, judged automatically (and compare, merge).
     Eval(Box<cli::eval::Args>),
     /// Write an evaluation run as one self-contained HTML page.
     Report(cli::report::Args),

@@ -16,6 +16,8 @@ mod engine_batch;
 mod engine_batch_prefix;
 mod engine_models;
 mod engine_reference;
+mod eval_judge;
+mod eval_run;
 mod index_vector;
 mod json_constrained;
 mod report_browser;
