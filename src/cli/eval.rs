@@ -174,10 +174,9 @@ fn open_databases(
         )?
         .progress_chars("=> "),
     );
-    let store = backend::open_store(args.model.store.home.as_deref())?;
-    let (databases, _) = retask::retrieval::open_in_store(
-        &store,
+    let (databases, _) = backend::open_retrieval(
         &args.embedder,
+        args.model.store.home.as_deref(),
         dataset,
         threads,
         &mut |p: BuildProgress| {

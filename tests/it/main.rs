@@ -21,6 +21,7 @@ mod eval_run;
 mod index_vector;
 mod json_constrained;
 mod report_browser;
+mod report_run;
 mod retrieval_databases;
 mod retrieval_documents;
 mod store_cli;
