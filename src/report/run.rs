@@ -23,7 +23,11 @@ pub fn criteria(record: &EvalRecord) -> Vec<CriterionView> {
         CriterionView {
             name: "grounded".into(),
             pass: v.grounded.pass,
-            detail: (!v.grounded.pass).then(|| v.grounded.problems.join("; ")),
+            detail: (!v.grounded.pass).then(|| match v.grounded.problems.as_slice() {
+                [] => String::new(),
+                [one] => one.clone(),
+                [first, rest @ ..] => format!("{first} (and {} more)", rest.len()),
+            }),
         },
         CriterionView {
             name: "roles".into(),
