@@ -246,8 +246,13 @@ fn a_transfer_view_steps_through_the_executors_trace_in_chromium() {
         sequences.contains("modified") && sequences.contains("kept"),
         "{sequences}"
     );
+    // Both swaps are marked in G with the symbol and the target object, not by colour alone.
     let source = browser.eval("document.getElementById('scene-source').innerText");
-    assert!(source.as_str().unwrap().contains("missing"), "{source}");
+    let source = source.as_str().unwrap();
+    assert!(
+        source.contains("⇄ → pot") && source.contains("⇄ → salt"),
+        "{source}"
+    );
     check_stepper(&mut browser, &execution);
     browser.screenshot(&artefacts().join("steak-transfer.png"));
     let errors = browser.errors();
