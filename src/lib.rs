@@ -15,6 +15,9 @@
 //! - [`remote`]: OpenAI-compatible HTTP backends (`openai:NAME`) behind the same traits.
 //! - [`serve`]: the engine behind an OpenAI-compatible HTTP server (`retask serve`).
 //! - [`transfer`]: the transfer pipeline from S, G and G_t to the target sequence S_t.
+//! - [`eval`]: the paper's benchmark: every variant on the evaluation pairs, judged by rule
+//!   (and optionally by a judge model), tables, figure, resumable runs.
+//! - [`report`]: self-contained HTML pages of an evaluation run or of one transfer.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
 
@@ -22,8 +25,10 @@ pub mod backend;
 pub mod bench;
 pub mod data;
 pub mod engine;
+pub mod eval;
 pub mod index;
 pub mod remote;
+pub mod report;
 pub mod retrieval;
 pub mod serve;
 pub mod store;

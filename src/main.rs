@@ -20,6 +20,10 @@ enum Command {
     Transfer(Box<cli::transfer::Args>),
     /// Decompose a target sequence into move/take/drop/interact primitives and execute them.
     Decompose(cli::decompose::Args),
+    /// Run the paper's benchmark on a local model, judged automatically (and compare, merge).
+    Eval(Box<cli::eval::Args>),
+    /// Write an evaluation run as one self-contained HTML page.
+    Report(cli::report::Args),
     /// List, pull and verify models in the local model store.
     Models(cli::models::Args),
     /// Generate text (or a JSON document) with a local GGUF model.
@@ -39,6 +43,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Transfer(args) => cli::transfer::run(*args),
         Command::Decompose(args) => cli::decompose::run(args),
+        Command::Eval(args) => cli::eval::run(*args),
+        Command::Report(args) => cli::report::run(args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),
         Command::Bench(args) => cli::bench::run(args),
