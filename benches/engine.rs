@@ -3,12 +3,12 @@
 //! 1. End to end, per GGUF model at 1 and 2 threads: prompt processing of a 300-token prompt
 //!    and decoding of 128 tokens, via `retask bench` (one process per thread count, since the
 //!    thread pools are sized once per process; set LLAMA_BENCH to compare with llama.cpp).
-//! 2. Internals at the current thread count: our block kernels vs candle's QMatMul on the same
-//!    matrices (decode m=1 and prompt m=64), the sampler over each vocabulary, the tokenizer.
+//! 2. Internals on one thread: our matrix kernels vs candle's QMatMul on the same matrices
+//!    (decode m=1, batched decode m=8, prompt m=64), the sampler over each vocabulary.
 
 use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
 use candle_core::{Device, Module, Tensor};
-use retask::engine::quant::{BlockFormat, BlockMatrix, QuantizedRows};
+use retask::engine::quant::{Activations, Format, Isa, Matrix};
 use retask::engine::sampler::{Sampler, SamplingOptions};
 use std::time::Instant;
 
@@ -23,37 +23,40 @@ fn time_us(reps: usize, mut f: impl FnMut()) -> f64 {
 
 fn kernels() {
     println!(
-        "\n## Block kernels vs candle QMatMul ({} threads), 1536 x 576 weights",
-        rayon::current_num_threads()
+        "\n## Matrix kernels ({}) vs candle QMatMul, one thread, 1536 x 768 weights",
+        Isa::detect().name()
     );
     println!(
         "{:<6} {:>4} {:>12} {:>12} {:>8}",
         "format", "m", "ours µs", "candle µs", "speedup"
     );
-    let (n, k) = (1536, 576);
+    let (n, k) = (1536, 768);
     let w: Vec<f32> = (0..n * k)
         .map(|i| ((i * 7919 % 2003) as f32 / 1001.0) - 1.0)
         .collect();
     let wt = Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap();
     for (dtype, format) in [
-        (GgmlDType::Q4_0, BlockFormat::Q4_0),
-        (GgmlDType::Q4_1, BlockFormat::Q4_1),
-        (GgmlDType::Q5_0, BlockFormat::Q5_0),
-        (GgmlDType::Q8_0, BlockFormat::Q8_0),
+        (GgmlDType::Q4_0, Format::Q4_0),
+        (GgmlDType::Q4_1, Format::Q4_1),
+        (GgmlDType::Q5_0, Format::Q5_0),
+        (GgmlDType::Q8_0, Format::Q8_0),
+        (GgmlDType::Q4K, Format::Q4K),
+        (GgmlDType::Q6K, Format::Q6K),
+        (GgmlDType::F16, Format::F16),
     ] {
         let q = QTensor::quantize(&wt, dtype).unwrap();
-        let ours = BlockMatrix::new(format, n, k, q.data().unwrap().into_owned()).unwrap();
+        let ours = Matrix::new(format, n, k, &q.data().unwrap(), Isa::detect()).unwrap();
         let theirs = QMatMul::from_qtensor(q).unwrap();
-        for m in [1usize, 64] {
+        for m in [1usize, 8, 64] {
             let x: Vec<f32> = (0..m * k)
                 .map(|i| ((i * 31 % 97) as f32 / 48.0) - 1.0)
                 .collect();
             let xt = Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap();
             let reps = if m == 1 { 400 } else { 20 };
-            let mut xq = QuantizedRows::default();
+            let mut xq = Activations::default();
             let mut out = vec![0f32; m * n];
             let t_ours = time_us(reps, || {
-                xq.quantize(&x, m, k);
+                xq.set(&x, m, k, &[format.act_kind()]);
                 ours.matmul(&xq, &mut out);
             });
             let t_candle = time_us(reps, || {

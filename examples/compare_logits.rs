@@ -1,34 +1,25 @@
 //! Compares our forward pass with candle-transformers' on the same tokens.
 //! Usage: cargo run --release --example compare_logits -- MODEL.gguf "text"
+//! With DEQUANTIZE=1 our side runs in f32 (set CANDLE_DEQUANTIZE_ALL=1 for candle's too).
 use candle_core::{Device, Tensor};
 use retask::engine::llm::{Llm, LoadOptions};
-use retask::engine::models::SeqInput;
 use retask::engine::Prompt;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let path = std::path::Path::new(&args[1]);
-    let kernels = if std::env::var("CANDLE_KERNELS").is_ok() {
-        retask::engine::quant::Kernels::Candle
-    } else {
-        Default::default()
-    };
     let llm = Llm::load(
         path,
         "m",
         &LoadOptions {
-            kernels,
+            dequantize: std::env::var_os("DEQUANTIZE").is_some(),
             ..LoadOptions::default()
         },
     )?;
     let tokens = llm.prompt_tokens(&Prompt::Raw(args[2].clone()))?;
     println!("tokens: {tokens:?}");
     let mut cache = llm.model().new_cache();
-    let ours = llm.model().forward(&mut [SeqInput {
-        tokens: &tokens,
-        cache: &mut cache,
-    }])?;
-    let ours = ours.squeeze(0)?.to_vec1::<f32>()?;
+    let ours = llm.model().forward_one(&tokens, &mut cache)?;
     let mut file = std::fs::File::open(path)?;
     let ct = candle_core::quantized::gguf_file::Content::read(&mut file)?;
     let arch = llm.info().architecture.clone();

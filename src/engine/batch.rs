@@ -25,7 +25,7 @@ use super::constraint::TokenConstraint;
 use super::error::{EngineError, Result};
 use super::kv_cache::KvCache;
 use super::llm::{GenerateOptions, GenerateRequest, Generation, GenerationStats, Llm, StopReason};
-use super::models::SeqInput;
+use super::models::{Logits, SeqInput};
 use super::sampler::Sampler;
 use super::tokenizer::{TextStream, Tokenizer};
 use std::time::Instant;
@@ -51,7 +51,7 @@ pub struct Session<'m> {
     seqs: Vec<Running>,
     next_id: u64,
     prefill_chunk: usize,
-    logits_row: Vec<f32>,
+    logits: Logits,
     allowed: Vec<bool>,
 }
 
@@ -63,7 +63,7 @@ impl<'m> Session<'m> {
             seqs: Vec::new(),
             next_id: 0,
             prefill_chunk: usize::MAX,
-            logits_row: vec![0.0; vocab],
+            logits: Logits::default(),
             allowed: vec![false; vocab],
         }
     }
@@ -171,7 +171,8 @@ impl<'m> Session<'m> {
             return Ok(events);
         }
         let ctx = self.llm.info().context_length;
-        // Which sequences get logits this step: those whose whole pending input fits.
+        // Each sequence feeds its pending tokens, a prompt at most `prefill_chunk` at a time;
+        // logits are computed only for those whose pending input is then used up.
         let chunk = self.prefill_chunk;
         let feeds: Vec<usize> = self
             .seqs
@@ -179,21 +180,22 @@ impl<'m> Session<'m> {
             .map(|s| s.pending.len().min(chunk))
             .collect();
         let started = Instant::now();
-        let logits = {
+        {
             let mut inputs: Vec<SeqInput<'_>> = self
                 .seqs
                 .iter_mut()
                 .zip(&feeds)
                 .map(|(s, &n)| SeqInput {
                     tokens: &s.pending[..n],
+                    logits: n == s.pending.len(),
                     cache: &mut s.cache,
                 })
                 .collect();
-            self.llm.forward(&mut inputs)?
-        };
+            self.llm.forward(&mut inputs, &mut self.logits)?;
+        }
         let forward_seconds = started.elapsed().as_secs_f64();
-        let logits = logits.to_vec2::<f32>()?;
         let mut finished: Vec<(usize, Option<StopReason>, Option<EngineError>)> = Vec::new();
+        let mut logits_row = 0;
         for (i, seq) in self.seqs.iter_mut().enumerate() {
             let fed = feeds[i];
             let in_prompt = seq.generated.is_empty() && seq.forced == 0;
@@ -204,15 +206,15 @@ impl<'m> Session<'m> {
             }
             seq.pending.drain(..fed);
             if !seq.pending.is_empty() {
-                // Mid-prompt chunk: its logits are not needed.
+                // Mid-prompt chunk: no logits.
                 continue;
             }
             let step_started = Instant::now();
-            let row = &logits[i];
-            let vocab = self.logits_row.len().min(row.len());
-            self.logits_row[..vocab].copy_from_slice(&row[..vocab]);
+            let row = self.logits.row_mut(logits_row);
+            logits_row += 1;
+            let vocab = row.len().min(self.allowed.len());
             let outcome = seq.advance(
-                &mut self.logits_row[..vocab],
+                &mut row[..vocab],
                 &mut self.allowed[..vocab],
                 self.llm.tokenizer(),
                 self.llm.stop_tokens(),

@@ -4,7 +4,6 @@
 //! load.
 
 use super::error::{EngineError, Result};
-use super::quant::Kernels;
 use candle_core::quantized::gguf_file::{Content, Value};
 use candle_core::quantized::QTensor;
 use candle_core::Device;
@@ -17,7 +16,6 @@ pub struct GgufFile {
     path: PathBuf,
     content: Content,
     reader: BufReader<File>,
-    kernels: Kernels,
 }
 
 impl GgufFile {
@@ -57,17 +55,7 @@ impl GgufFile {
             path: path.to_owned(),
             content,
             reader,
-            kernels: Kernels::default(),
         })
-    }
-
-    /// Which kernels the weights loaded from this file will be multiplied with.
-    pub fn kernels(&self) -> Kernels {
-        self.kernels
-    }
-
-    pub fn set_kernels(&mut self, kernels: Kernels) {
-        self.kernels = kernels;
     }
 
     pub fn path(&self) -> &Path {

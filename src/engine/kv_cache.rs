@@ -2,53 +2,145 @@
 //!
 //! Keeping it outside the model is what lets the engine reuse work between calls: a cache can
 //! be truncated back to a shared prompt prefix, extended with a new suffix, and copied so that
-//! several continuations start from the same prefix. Each layer stores keys and values as
-//! `(kv_heads, capacity, head_dim)` tensors written in place; capacity doubles when full.
+//! several continuations start from the same prefix.
+//!
+//! Each layer stores keys and values as `[kv_head][slot][head_dim]`, in f16 as llama.cpp does
+//! by default (half the memory traffic of f32 in attention; f32 on request for reference
+//! runs). A layer that attends to the whole context has one slot per position and doubles
+//! its capacity when full. A sliding-window layer (Gemma's local layers) keeps only its
+//! window: a ring of `window + n` slots, position `p` in slot `p % slots`, where `n` is the
+//! most new positions one forward pass has written (every new query must still see the
+//! `window - 1` keys before it while the pass's own keys are being written).
 
-use candle_core::{DType, Device, Tensor};
+use half::f16;
 
-/// Keys and values of one layer.
-#[derive(Debug)]
-pub struct LayerKv {
-    pub(crate) k: Tensor,
-    pub(crate) v: Tensor,
+use super::threads::Buf;
+
+/// How keys and values are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum KvPrecision {
+    /// Half precision (the default, as llama.cpp).
+    #[default]
+    F16,
+    /// Full precision: for comparisons with other implementations at 1e-4.
+    F32,
 }
 
-/// The cache of one sequence: one [`LayerKv`] per layer and the number of positions filled.
-#[derive(Debug)]
+/// The shape of one layer's cache.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LayerShape {
+    pub kv_heads: usize,
+    pub head_dim: usize,
+    /// Attend only to the last `window` positions (and keep only those).
+    pub window: Option<usize>,
+}
+
+enum Store {
+    F16(Buf<f16>),
+    F32(Buf<f32>),
+}
+
+impl Store {
+    fn new(p: KvPrecision) -> Store {
+        match p {
+            KvPrecision::F16 => Store::F16(Buf::default()),
+            KvPrecision::F32 => Store::F32(Buf::default()),
+        }
+    }
+
+    fn resize(&mut self, n: usize) {
+        match self {
+            Store::F16(b) => b.resize(n),
+            Store::F32(b) => b.resize(n),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Store::F16(b) => b.len(),
+            Store::F32(b) => b.len(),
+        }
+    }
+
+    fn clone_prefix(&self, n: usize, p: KvPrecision) -> Store {
+        let mut out = Store::new(p);
+        out.resize(n);
+        match (self, &mut out) {
+            // SAFETY: `&self` and no pass is running on this cache (it is borrowed).
+            (Store::F16(a), Store::F16(b)) => {
+                b.as_mut_slice()[..n].copy_from_slice(unsafe { a.slice(0..n) })
+            }
+            (Store::F32(a), Store::F32(b)) => {
+                b.as_mut_slice()[..n].copy_from_slice(unsafe { a.slice(0..n) })
+            }
+            _ => unreachable!("same precision"),
+        }
+        out
+    }
+}
+
+struct LayerKv {
+    shape: LayerShape,
+    /// Slots allocated per head.
+    slots: usize,
+    k: Store,
+    v: Store,
+}
+
+impl LayerKv {
+    fn slot(&self, pos: usize) -> usize {
+        match self.shape.window {
+            Some(_) => pos % self.slots,
+            None => pos,
+        }
+    }
+}
+
+/// The cache of one sequence: one entry per layer and the number of positions filled.
 pub struct KvCache {
     layers: Vec<LayerKv>,
     len: usize,
-    capacity: usize,
-    kv_heads: usize,
-    head_dim: usize,
     max_len: usize,
+    precision: KvPrecision,
+}
+
+impl std::fmt::Debug for KvCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KvCache")
+            .field("len", &self.len)
+            .field("layers", &self.layers.len())
+            .field("max_len", &self.max_len)
+            .finish()
+    }
 }
 
 impl KvCache {
-    /// An empty cache; `max_len` is the model's context window.
+    /// An empty cache with `layers` full-context layers; `max_len` is the context window.
     pub fn new(layers: usize, kv_heads: usize, head_dim: usize, max_len: usize) -> KvCache {
-        KvCache {
-            layers: Vec::with_capacity(layers),
-            len: 0,
-            capacity: 0,
+        let shape = LayerShape {
             kv_heads,
             head_dim,
-            max_len,
-        }
-        .with_layers(layers)
+            window: None,
+        };
+        KvCache::with_shapes(&vec![shape; layers], max_len, KvPrecision::F16)
     }
 
-    fn with_layers(mut self, layers: usize) -> KvCache {
-        self.layers = (0..layers)
-            .map(|_| LayerKv {
-                k: Tensor::zeros((self.kv_heads, 0, self.head_dim), DType::F32, &Device::Cpu)
-                    .expect("empty tensor"),
-                v: Tensor::zeros((self.kv_heads, 0, self.head_dim), DType::F32, &Device::Cpu)
-                    .expect("empty tensor"),
-            })
-            .collect();
-        self
+    /// An empty cache with one entry per layer shape.
+    pub fn with_shapes(shapes: &[LayerShape], max_len: usize, precision: KvPrecision) -> KvCache {
+        KvCache {
+            layers: shapes
+                .iter()
+                .map(|&shape| LayerKv {
+                    shape,
+                    slots: 0,
+                    k: Store::new(precision),
+                    v: Store::new(precision),
+                })
+                .collect(),
+            len: 0,
+            max_len,
+            precision,
+        }
     }
 
     /// Number of cached positions.
@@ -65,9 +157,39 @@ impl KvCache {
         self.max_len
     }
 
-    /// Forgets every position from `len` on (a no-op if the cache is shorter).
-    pub fn truncate(&mut self, len: usize) {
-        self.len = self.len.min(len);
+    pub fn precision(&self) -> KvPrecision {
+        self.precision
+    }
+
+    /// Bytes of keys and values held.
+    pub fn bytes(&self) -> usize {
+        let elem = match self.precision {
+            KvPrecision::F16 => 2,
+            KvPrecision::F32 => 4,
+        };
+        self.layers
+            .iter()
+            .map(|l| (l.k.len() + l.v.len()) * elem)
+            .sum()
+    }
+
+    /// Forgets every position from `len` on and returns how many positions are kept. That is
+    /// `len` (or the current length, if shorter), except when a sliding-window layer no longer
+    /// holds the window before `len`: then the whole cache is cleared and 0 is returned.
+    pub fn truncate(&mut self, len: usize) -> usize {
+        let len = len.min(self.len);
+        for layer in &self.layers {
+            if let Some(w) = layer.shape.window {
+                // Positions [self.len - slots, self.len) are held; `len` needs [len - w + 1, len).
+                let oldest_held = self.len.saturating_sub(layer.slots);
+                if len > 0 && (len + 1).saturating_sub(w) < oldest_held {
+                    self.len = 0;
+                    return 0;
+                }
+            }
+        }
+        self.len = len;
+        len
     }
 
     /// Forgets everything.
@@ -76,85 +198,262 @@ impl KvCache {
     }
 
     /// A deep copy of the filled part, so the copy and the original can diverge.
-    pub fn try_clone(&self) -> candle_core::Result<KvCache> {
+    pub fn try_clone(&self) -> Result<KvCache, std::convert::Infallible> {
+        Ok(self.clone_filled())
+    }
+
+    fn clone_filled(&self) -> KvCache {
         let layers = self
             .layers
             .iter()
             .map(|l| {
-                let take = |t: &Tensor| -> candle_core::Result<Tensor> {
-                    let cap = self.len.max(1).min(t.dim(1)?);
-                    let out = Tensor::zeros(
-                        (self.kv_heads, cap, self.head_dim),
-                        DType::F32,
-                        &Device::Cpu,
-                    )?;
-                    if self.len > 0 {
-                        out.slice_set(&t.narrow(1, 0, self.len)?.contiguous()?, 1, 0)?;
-                    }
-                    Ok(out)
-                };
-                Ok(LayerKv {
-                    k: take(&l.k)?,
-                    v: take(&l.v)?,
-                })
+                let per_head = l.slots;
+                let n = l.shape.kv_heads * per_head * l.shape.head_dim;
+                LayerKv {
+                    shape: l.shape,
+                    slots: l.slots,
+                    k: l.k.clone_prefix(n, self.precision),
+                    v: l.v.clone_prefix(n, self.precision),
+                }
             })
-            .collect::<candle_core::Result<Vec<_>>>()?;
-        let capacity = layers.first().map(|l| l.k.dims()[1]).unwrap_or(0);
-        Ok(KvCache {
+            .collect();
+        KvCache {
             layers,
             len: self.len,
-            capacity,
-            kv_heads: self.kv_heads,
-            head_dim: self.head_dim,
             max_len: self.max_len,
-        })
+            precision: self.precision,
+        }
     }
 
-    /// Makes room for `extra` more positions, growing every layer's buffers if needed.
-    pub(crate) fn reserve(&mut self, extra: usize) -> candle_core::Result<()> {
-        let needed = self.len + extra;
-        if needed <= self.capacity {
-            return Ok(());
-        }
-        let new_cap = needed
-            .max(self.capacity * 2)
-            .max(256)
-            .min(self.max_len.max(needed));
+    /// Makes room for `extra` more positions in every layer (a ring grows to `window + extra`
+    /// slots, re-laying the positions it holds).
+    pub(crate) fn reserve(&mut self, extra: usize) {
+        let len = self.len;
+        let needed = len + extra;
         for layer in &mut self.layers {
-            for t in [&mut layer.k, &mut layer.v] {
-                let grown = Tensor::zeros(
-                    (self.kv_heads, new_cap, self.head_dim),
-                    DType::F32,
-                    &Device::Cpu,
-                )?;
-                if self.len > 0 {
-                    grown.slice_set(&t.narrow(1, 0, self.len)?.contiguous()?, 1, 0)?;
+            let (h, d) = (layer.shape.kv_heads, layer.shape.head_dim);
+            let want = match layer.shape.window {
+                Some(w) => (w + extra).min(needed.max(1)),
+                None => needed,
+            };
+            if want <= layer.slots {
+                continue;
+            }
+            let new_slots = match layer.shape.window {
+                Some(_) => want.div_ceil(64) * 64,
+                None => want
+                    .max(layer.slots * 2)
+                    .max(256)
+                    .min(self.max_len.max(want)),
+            };
+            let old_slots = layer.slots;
+            let old_window = layer.shape.window;
+            // Grow each store: heads are laid out [head][slot][dim], so positions move.
+            for store in [&mut layer.k, &mut layer.v] {
+                let mut grown = Store::new(self.precision);
+                grown.resize(h * new_slots * d);
+                if len > 0 && old_slots > 0 {
+                    let held = len.min(old_slots);
+                    for head in 0..h {
+                        for pos in len - held..len {
+                            let from_slot = match old_window {
+                                Some(_) => pos % old_slots,
+                                None => pos,
+                            };
+                            let to_slot = match old_window {
+                                Some(_) => pos % new_slots,
+                                None => pos,
+                            };
+                            copy_row(
+                                store,
+                                &mut grown,
+                                (head * old_slots + from_slot) * d,
+                                (head * new_slots + to_slot) * d,
+                                d,
+                            );
+                        }
+                    }
                 }
-                *t = grown;
+                *store = grown;
+            }
+            layer.slots = new_slots;
+        }
+    }
+
+    /// Number of layers.
+    pub fn layers(&self) -> usize {
+        self.layers.len()
+    }
+
+    /// The shape of layer `layer`.
+    pub(crate) fn shape(&self, layer: usize) -> LayerShape {
+        self.layers[layer].shape
+    }
+
+    /// Writes the key and value of one head at position `pos` of layer `layer`.
+    ///
+    /// # Safety
+    /// `pos < len + reserved`, and no other thread accesses this (layer, head, pos) during the
+    /// call (the forward pass gives each (row, head) to one member).
+    pub(crate) unsafe fn write(&self, layer: usize, head: usize, pos: usize, k: &[f32], v: &[f32]) {
+        let l = &self.layers[layer];
+        let d = l.shape.head_dim;
+        let at = (head * l.slots + l.slot(pos)) * d;
+        for (store, src) in [(&l.k, k), (&l.v, v)] {
+            match store {
+                Store::F16(b) => {
+                    use half::slice::HalfFloatSliceExt;
+                    b.slice_mut(at..at + d).convert_from_f32_slice(src);
+                }
+                Store::F32(b) => b.slice_mut(at..at + d).copy_from_slice(src),
             }
         }
-        self.capacity = new_cap;
-        Ok(())
     }
 
-    /// Writes `k`, `v` of shape `(kv_heads, n, head_dim)` at positions `at..at + n` of `layer`
-    /// and returns views of all keys and values `0..at + n`. `at` must be `self.len()`; the
-    /// length is advanced by [`Self::advance`] once every layer has been written.
-    pub(crate) fn append(
-        &mut self,
+    /// Reads the key (or value) of one head at position `pos` into `out` as f32.
+    ///
+    /// # Safety
+    /// No thread writes that position during the call.
+    #[inline]
+    pub(crate) unsafe fn read(
+        &self,
         layer: usize,
-        k: &Tensor,
-        v: &Tensor,
-    ) -> candle_core::Result<(Tensor, Tensor)> {
-        let n = k.dim(1)?;
-        let entry = &mut self.layers[layer];
-        entry.k.slice_set(&k.contiguous()?, 1, self.len)?;
-        entry.v.slice_set(&v.contiguous()?, 1, self.len)?;
-        let total = self.len + n;
-        Ok((entry.k.narrow(1, 0, total)?, entry.v.narrow(1, 0, total)?))
+        head: usize,
+        pos: usize,
+        value: bool,
+        out: &mut [f32],
+    ) {
+        let l = &self.layers[layer];
+        let d = l.shape.head_dim;
+        let at = (head * l.slots + l.slot(pos)) * d;
+        let store = if value { &l.v } else { &l.k };
+        match store {
+            Store::F16(b) => {
+                use half::slice::HalfFloatSliceExt;
+                b.slice(at..at + d).convert_to_f32_slice(out);
+            }
+            Store::F32(b) => out.copy_from_slice(b.slice(at..at + d)),
+        }
     }
 
+    /// Marks `n` more positions as filled (after every layer has been written).
     pub(crate) fn advance(&mut self, n: usize) {
         self.len += n;
+    }
+
+    /// Slots allocated per head in `layer` (tests).
+    pub fn slots(&self, layer: usize) -> usize {
+        self.layers[layer].slots
+    }
+}
+
+fn copy_row(from: &Store, to: &mut Store, src: usize, dst: usize, n: usize) {
+    match (from, to) {
+        // SAFETY: `from` is not being written (the cache is exclusively borrowed).
+        (Store::F16(a), Store::F16(b)) => {
+            b.as_mut_slice()[dst..dst + n].copy_from_slice(unsafe { a.slice(src..src + n) })
+        }
+        (Store::F32(a), Store::F32(b)) => {
+            b.as_mut_slice()[dst..dst + n].copy_from_slice(unsafe { a.slice(src..src + n) })
+        }
+        _ => unreachable!("same precision"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ring(window: usize) -> KvCache {
+        let shape = LayerShape {
+            kv_heads: 2,
+            head_dim: 4,
+            window: Some(window),
+        };
+        KvCache::with_shapes(&[shape], 10_000, KvPrecision::F32)
+    }
+
+    fn fill(cache: &mut KvCache, n: usize) {
+        cache.reserve(n);
+        let start = cache.len();
+        for p in start..start + n {
+            for h in 0..2 {
+                let k = [p as f32, h as f32, 0.0, 1.0];
+                unsafe { cache.write(0, h, p, &k, &k) };
+            }
+        }
+        cache.advance(n);
+    }
+
+    fn key(cache: &KvCache, h: usize, p: usize) -> [f32; 4] {
+        let mut out = [0f32; 4];
+        unsafe { cache.read(0, h, p, false, &mut out) };
+        out
+    }
+
+    #[test]
+    fn a_window_layer_keeps_only_its_window_and_survives_growth() {
+        let mut c = ring(8);
+        for _ in 0..20 {
+            fill(&mut c, 3);
+        }
+        assert_eq!(c.len(), 60);
+        assert!(c.slots(0) <= 64, "{} slots for a window of 8", c.slots(0));
+        for p in 60 - 8..60 {
+            assert_eq!(key(&c, 1, p), [p as f32, 1.0, 0.0, 1.0]);
+        }
+        // A bigger pass grows the ring; the window survives the re-layout.
+        fill(&mut c, 100);
+        for p in 160 - 8..160 {
+            assert_eq!(key(&c, 0, p), [p as f32, 0.0, 0.0, 1.0]);
+        }
+    }
+
+    #[test]
+    fn truncating_past_the_held_window_clears_the_cache() {
+        let mut c = ring(8);
+        for _ in 0..100 {
+            fill(&mut c, 3);
+        }
+        let slots = c.slots(0);
+        assert_eq!(c.len(), 300);
+        // The ring holds [300 - slots, 300); a prefix whose window is inside it is kept.
+        let keep = 300 - slots + 8;
+        assert_eq!(c.truncate(keep), keep);
+        assert_eq!(key(&c, 0, keep - 1), [(keep - 1) as f32, 0.0, 0.0, 1.0]);
+        for _ in 0..30 {
+            fill(&mut c, 3);
+        }
+        // Now the window before `keep` has been overwritten: the cache must start over.
+        assert_eq!(c.truncate(keep), 0);
+        assert!(c.is_empty());
+    }
+
+    #[test]
+    fn f16_storage_rounds_as_f16() {
+        let shape = LayerShape {
+            kv_heads: 1,
+            head_dim: 4,
+            window: None,
+        };
+        let mut c = KvCache::with_shapes(&[shape], 100, KvPrecision::F16);
+        c.reserve(1);
+        unsafe { c.write(0, 0, 0, &[0.1, 1.0, -2.5, 1e-3], &[0.0; 4]) };
+        c.advance(1);
+        let mut out = [0f32; 4];
+        unsafe { c.read(0, 0, 0, false, &mut out) };
+        assert_eq!(
+            out,
+            [
+                f16::from_f32(0.1).to_f32(),
+                1.0,
+                -2.5,
+                f16::from_f32(1e-3).to_f32()
+            ]
+        );
+        let copy = c.try_clone().unwrap();
+        let mut again = [0f32; 4];
+        unsafe { copy.read(0, 0, 0, false, &mut again) };
+        assert_eq!(out, again);
     }
 }

@@ -17,7 +17,7 @@ use super::chat::{ChatTemplate, Message};
 use super::error::Result;
 use super::gguf::GgufFile;
 use super::kv_cache::KvCache;
-use super::models::{self, CausalLm, ModelInfo, SeqInput};
+use super::models::{self, CausalLm, Logits, ModelInfo, SeqInput};
 use super::sampler::SamplingOptions;
 use super::tokenizer::Tokenizer;
 use serde::{Deserialize, Serialize};
@@ -166,8 +166,9 @@ pub struct LoadOptions {
     pub tokenizer_json: Option<PathBuf>,
     /// How many sequences' KV caches to keep for prefix reuse.
     pub prefix_cache_entries: usize,
-    /// Which matrix kernels to use (candle's are the bit-exact reference).
-    pub kernels: super::quant::Kernels,
+    /// Dequantize every weight to f32 and keep keys/values in f32: slow, free of quantization
+    /// noise (the reference for comparisons with other implementations).
+    pub dequantize: bool,
 }
 
 impl Default for LoadOptions {
@@ -175,7 +176,7 @@ impl Default for LoadOptions {
         LoadOptions {
             tokenizer_json: None,
             prefix_cache_entries: 4,
-            kernels: super::quant::Kernels::default(),
+            dequantize: false,
         }
     }
 }
@@ -202,9 +203,11 @@ impl Llm {
     /// Loads a GGUF model file; `id` names it in statistics and logs.
     pub fn load(path: &Path, id: &str, options: &LoadOptions) -> Result<Llm> {
         let mut gguf = GgufFile::open(path)?;
-        gguf.set_kernels(options.kernels);
         let tokenizer = Tokenizer::from_gguf(&gguf, options.tokenizer_json.as_deref())?;
-        let model = models::load(&mut gguf)?;
+        let config = models::LoadConfig {
+            dequantize: options.dequantize,
+        };
+        let model = models::load(&mut gguf, &config)?;
         let arch = model.info().architecture.clone();
         let template_src = gguf.string("tokenizer.chat_template").ok();
         let piece = |id: Option<u32>| id.and_then(|i| tokenizer.piece(i)).unwrap_or("").to_owned();
@@ -336,8 +339,9 @@ impl Llm {
         match best {
             Some((i, n)) if n > 0 => {
                 let mut cache = self.prefixes.swap_remove(i).cache;
-                cache.truncate(n);
-                (cache, n)
+                // A sliding-window cache may not hold the window before `n` any more.
+                let kept = cache.truncate(n);
+                (cache, kept)
             }
             _ => (self.model.new_cache(), 0),
         }
@@ -371,11 +375,9 @@ impl Llm {
         Session::new(self)
     }
 
-    /// One forward pass, run on a pool worker: the kernels' parallel loops then start from
-    /// inside the pool instead of each paying a cross-thread hand-off from this thread.
-    pub(crate) fn forward(&self, inputs: &mut [SeqInput<'_>]) -> Result<candle_core::Tensor> {
-        let model = &self.model;
-        rayon::scope(|_| model.forward(inputs))
+    /// One forward pass (on the engine's thread team).
+    pub(crate) fn forward(&self, inputs: &mut [SeqInput<'_>], logits: &mut Logits) -> Result<()> {
+        self.model.forward(inputs, logits)
     }
 }
 

@@ -23,6 +23,7 @@ pub mod llm;
 pub mod models;
 pub mod quant;
 pub mod sampler;
+pub mod threads;
 pub mod tokenizer;
 
 pub use chat::{Message, Role};
@@ -33,18 +34,14 @@ pub use llm::{
 };
 pub use sampler::SamplingOptions;
 
-/// Sets the number of CPU threads the engine's kernels use. Call once, before loading a model:
-/// candle's thread pools are sized on first use from `RAYON_NUM_THREADS`.
+/// Sets the number of CPU threads the engine uses: the forward pass's thread team (see
+/// [`threads`]) and rayon's global pool (vector search and other parallel helpers). Takes
+/// effect for work started afterwards; it changes no environment variable, so it is safe to
+/// call while other threads run.
 pub fn configure_threads(threads: usize) {
     let threads = threads.max(1);
-    std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
-    // candle's K-quant kernels run on their own barrier pool, whose idle workers spin for a
-    // while before sleeping; our block kernels run on rayon's pool, so that spinning steals
-    // the cores rayon's workers need (Gemma 3 decode at 2 threads: 53 -> 65 tok/s without it).
-    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
-        std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "0");
-    }
-    // A second call (e.g. from tests) finds the pool already built; that is fine.
+    self::threads::set_threads(threads);
+    // A second call (e.g. from tests) finds rayon's pool already built; that is fine.
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build_global();
@@ -81,7 +78,8 @@ pub fn simd_report() -> String {
     #[cfg(not(target_arch = "x86_64"))]
     let cpu: Vec<&str> = Vec::new();
     format!(
-        "compiled for: {}; cpu has: {}",
+        "kernels: {}; compiled for: {}; cpu has: {}",
+        quant::Isa::detect().name(),
         if compiled.is_empty() {
             "no SIMD extensions".to_string()
         } else {

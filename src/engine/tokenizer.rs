@@ -84,10 +84,16 @@ impl Tokenizer {
                 None => None,
             })
         };
-        let bos = opt_id("tokenizer.ggml.bos_token_id")?;
-        let eos = opt_id("tokenizer.ggml.eos_token_id")?;
-        let unk = opt_id("tokenizer.ggml.unknown_token_id")?;
-        let add_space_prefix = gguf.bool_or("tokenizer.ggml.add_space_prefix", false)?;
+        // llama.cpp's defaults when a key is missing: SentencePiece ("llama") vocabularies add
+        // BOS and a space prefix and have <unk>, <s>, </s> at 0, 1, 2 (older Llama 2 and
+        // Mistral files rely on them); byte-level BPE vocabularies add neither.
+        let spm = model == "llama";
+        let default_id = |id: u32| (spm && (id as usize) < pieces.len()).then_some(id);
+        let bos = opt_id("tokenizer.ggml.bos_token_id")?.or(default_id(1));
+        let eos = opt_id("tokenizer.ggml.eos_token_id")?.or(default_id(2));
+        let unk = opt_id("tokenizer.ggml.unknown_token_id")?.or(default_id(0));
+        let add_space_prefix = gguf.bool_or("tokenizer.ggml.add_space_prefix", spm)?;
+        let add_bos = gguf.bool_or("tokenizer.ggml.add_bos_token", spm)?;
 
         let (kind, mut inner) = match model.as_str() {
             "gpt2" => {
@@ -155,7 +161,7 @@ impl Tokenizer {
             by_piece,
             bos,
             eos,
-            add_bos: gguf.bool_or("tokenizer.ggml.add_bos_token", false)?,
+            add_bos,
         })
     }
 

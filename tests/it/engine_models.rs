@@ -4,8 +4,8 @@
 
 use candle_core::{Device, Tensor};
 use retask::engine::llm::LoadOptions;
-use retask::engine::models::SeqInput;
-use retask::engine::quant::{BlockFormat, BlockMatrix, Kernels, QuantizedRows};
+use retask::engine::models::{Logits, SeqInput};
+use retask::engine::quant::{ActKind, Activations, Format, Isa, Matrix};
 use retask::engine::{
     EngineError, GenerateOptions, GenerateRequest, Llm, Message, Prompt, SamplingOptions,
     StopReason, TextGenerator,
@@ -243,16 +243,7 @@ fn tokenizers_round_trip_and_keep_special_tokens_whole() {
 
 fn last_logits(llm: &Llm, tokens: &[u32]) -> Vec<f32> {
     let mut cache = llm.model().new_cache();
-    llm.model()
-        .forward(&mut [SeqInput {
-            tokens,
-            cache: &mut cache,
-        }])
-        .unwrap()
-        .squeeze(0)
-        .unwrap()
-        .to_vec1()
-        .unwrap()
+    llm.model().forward_one(tokens, &mut cache).unwrap()
 }
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
@@ -345,92 +336,106 @@ fn prefix_reuse_gives_the_same_answer_faster() {
 
 #[test]
 fn kv_cache_truncate_and_copy_reproduce_fresh_runs() {
-    let llm = smollm2();
-    let prefix = llm
-        .prompt_tokens(&Prompt::Raw("In the kitchen there is a".into()))
-        .unwrap();
-    let mut cache = llm.model().new_cache();
-    llm.model()
-        .forward(&mut [SeqInput {
-            tokens: &prefix,
-            cache: &mut cache,
-        }])
-        .unwrap();
-    let mut copy = cache.try_clone().unwrap();
-    let a = llm
-        .model()
-        .forward(&mut [SeqInput {
-            tokens: &[7000],
-            cache: &mut cache,
-        }])
-        .unwrap();
-    let b = llm
-        .model()
-        .forward(&mut [SeqInput {
-            tokens: &[7000],
-            cache: &mut copy,
-        }])
-        .unwrap();
-    assert_eq!(a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
-    // Truncate back to the prefix and take another branch; compare with a fresh full run.
-    cache.truncate(prefix.len());
-    let branch: Vec<f32> = llm
-        .model()
-        .forward(&mut [SeqInput {
-            tokens: &[9000],
-            cache: &mut cache,
-        }])
-        .unwrap()
-        .squeeze(0)
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    let mut full = prefix.clone();
-    full.push(9000);
-    let diff = max_abs_diff(&branch, &last_logits(&llm, &full));
-    assert!(
-        diff <= 1e-3,
-        "truncated-cache branch differs from a fresh run by {diff}"
-    );
+    for llm in [&*smollm2(), &*gemma3()] {
+        let prefix = llm
+            .prompt_tokens(&Prompt::Raw("In the kitchen there is a".into()))
+            .unwrap();
+        let model = llm.model();
+        let mut cache = model.new_cache();
+        model.forward_one(&prefix, &mut cache).unwrap();
+        let mut copy = cache.try_clone().unwrap();
+        let a = model.forward_one(&[7000], &mut cache).unwrap();
+        let b = model.forward_one(&[7000], &mut copy).unwrap();
+        assert_eq!(a, b);
+        // Truncate back to the prefix and take another branch: a fresh full run computes
+        // every row the same way, so the logits are identical.
+        assert_eq!(cache.truncate(prefix.len()), prefix.len());
+        let branch = model.forward_one(&[9000], &mut cache).unwrap();
+        let mut full = prefix.clone();
+        full.push(9000);
+        assert_eq!(
+            branch,
+            last_logits(llm, &full),
+            "{}",
+            llm.info().architecture
+        );
+    }
 }
 
 #[test]
-fn batched_forward_matches_single_sequences() {
-    let llm = gemma3();
-    let prompts = [
-        "The oven is",
-        "Knives belong in the",
-        "Wash the vegetables before you",
-    ];
-    let token_lists: Vec<Vec<u32>> = prompts
-        .iter()
-        .map(|p| llm.prompt_tokens(&Prompt::Raw((*p).into())).unwrap())
-        .collect();
-    let mut caches: Vec<_> = token_lists
-        .iter()
-        .map(|_| llm.model().new_cache())
-        .collect();
-    let mut inputs: Vec<SeqInput> = token_lists
-        .iter()
-        .zip(caches.iter_mut())
-        .map(|(t, c)| SeqInput {
-            tokens: t,
-            cache: c,
-        })
-        .collect();
-    let batched = llm
-        .model()
-        .forward(&mut inputs)
-        .unwrap()
-        .to_vec2::<f32>()
-        .unwrap();
-    for (i, tokens) in token_lists.iter().enumerate() {
-        let diff = max_abs_diff(&batched[i], &last_logits(&llm, tokens));
-        assert!(
-            diff <= 1e-2,
-            "sequence {i}: batched logits differ by {diff}"
-        );
+fn batched_forward_matches_single_sequences_bit_for_bit() {
+    for llm in [&*gemma3(), &*smollm2()] {
+        let prompts = [
+            "The oven is",
+            "Knives belong in the",
+            "Wash the vegetables before you",
+        ];
+        let token_lists: Vec<Vec<u32>> = prompts
+            .iter()
+            .map(|p| llm.prompt_tokens(&Prompt::Raw((*p).into())).unwrap())
+            .collect();
+        let mut caches: Vec<_> = token_lists
+            .iter()
+            .map(|_| llm.model().new_cache())
+            .collect();
+        let mut inputs: Vec<SeqInput> = token_lists
+            .iter()
+            .zip(caches.iter_mut())
+            .map(|(t, c)| SeqInput::new(t, c))
+            .collect();
+        let mut batched = Logits::default();
+        llm.model().forward(&mut inputs, &mut batched).unwrap();
+        for (i, tokens) in token_lists.iter().enumerate() {
+            assert_eq!(
+                batched.row(i),
+                &last_logits(llm, tokens)[..],
+                "sequence {i}"
+            );
+        }
+        // One decode step for all three at once equals one step each.
+        let next = [[5000u32], [6000], [7000]];
+        let mut copies: Vec<_> = caches.iter().map(|c| c.try_clone().unwrap()).collect();
+        let mut inputs: Vec<SeqInput> = next
+            .iter()
+            .zip(caches.iter_mut())
+            .map(|(t, c)| SeqInput::new(t, c))
+            .collect();
+        llm.model().forward(&mut inputs, &mut batched).unwrap();
+        for (i, c) in copies.iter_mut().enumerate() {
+            assert_eq!(
+                batched.row(i),
+                &llm.model().forward_one(&next[i], c).unwrap()[..]
+            );
+        }
     }
+}
+
+#[test]
+fn a_forward_pass_without_logits_rows_only_fills_the_cache() {
+    let llm = smollm2();
+    let tokens = llm
+        .prompt_tokens(&Prompt::Raw("Boil the water first".into()))
+        .unwrap();
+    let mut cache = llm.model().new_cache();
+    let mut logits = Logits::default();
+    llm.model()
+        .forward(
+            &mut [SeqInput {
+                tokens: &tokens[..3],
+                cache: &mut cache,
+                logits: false,
+            }],
+            &mut logits,
+        )
+        .unwrap();
+    assert_eq!(logits.rows(), 0);
+    assert_eq!(cache.len(), 3);
+    let rest = llm.model().forward_one(&tokens[3..], &mut cache).unwrap();
+    assert_eq!(
+        rest,
+        last_logits(&llm, &tokens),
+        "a prompt in two chunks equals one pass"
+    );
 }
 
 #[test]
@@ -500,7 +505,7 @@ fn unsupported_architecture_names_itself_and_the_supported_ones() {
     gguf_file::write(&mut file, &meta_refs, &[("token_embd.weight", &t)]).unwrap();
     drop(file);
     let mut gguf = retask::engine::gguf::GgufFile::open(&path).unwrap();
-    let err = retask::engine::models::load(&mut gguf)
+    let err = retask::engine::models::load(&mut gguf, &Default::default())
         .err()
         .expect("mamba is not supported");
     let msg = err.to_string();
@@ -511,9 +516,11 @@ fn unsupported_architecture_names_itself_and_the_supported_ones() {
 }
 
 #[test]
-fn native_kernels_agree_with_candle_kernels() {
-    // Per matrix: every block-format weight of the first and last block, ours vs candle's
-    // QMatMul on the same activations, within float summation-order noise.
+fn our_matrix_products_are_as_accurate_as_candles() {
+    // Per matrix (every weight of the first and last block and the embedding): ours and
+    // candle's QMatMul against the exact f32 product of the dequantized weights with the
+    // unquantized activations. Both quantize the activations (to int8 blocks, as ggml does),
+    // so neither is exact; ours must not be worse than candle's by more than float noise.
     use candle_core::Module;
     for id in [SMOLLM2, GEMMA3] {
         let mut gguf = retask::engine::gguf::GgufFile::open(&model_path(id)).unwrap();
@@ -526,64 +533,77 @@ fn native_kernels_agree_with_candle_kernels() {
                     || n.starts_with("blk.17.")
                     || n.as_str() == "token_embd.weight")
                     && i.shape.dims().len() == 2
-                    && BlockFormat::from_ggml(i.ggml_dtype).is_some()
             })
             .map(|(n, _)| n.clone())
             .collect();
-        assert!(names.len() >= 4, "{id}: {names:?}");
+        assert!(names.len() >= 7, "{id}: {names:?}");
         for name in names {
             let qt = gguf.tensor(&name).unwrap();
             let (n, k) = qt.shape().dims2().unwrap();
+            let format = Format::from_ggml(qt.dtype()).unwrap();
             let m = 3;
             let x: Vec<f32> = (0..m * k)
                 .map(|i| (i * 7919 % 1000) as f32 / 500.0 - 1.0)
                 .collect();
-            let matrix = BlockMatrix::new(
-                BlockFormat::from_ggml(qt.dtype()).unwrap(),
-                n,
-                k,
-                qt.data().unwrap().into_owned(),
-            )
-            .unwrap();
-            let mut xq = QuantizedRows::default();
-            xq.quantize(&x, m, k);
+            let matrix = Matrix::new(format, n, k, &qt.data().unwrap(), Isa::detect()).unwrap();
+            let mut acts = Activations::default();
+            acts.set(&x, m, k, &[ActKind::F32, ActKind::Q8, ActKind::Q8K]);
             let mut ours = vec![0f32; m * n];
-            matrix.matmul(&xq, &mut ours);
+            matrix.matmul(&acts, &mut ours);
+            let w = qt
+                .dequantize(&Device::Cpu)
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap();
             let theirs = candle_core::quantized::QMatMul::from_qtensor(qt)
                 .unwrap()
-                .forward(&Tensor::from_vec(x, (m, k), &Device::Cpu).unwrap())
+                .forward(&Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap())
                 .unwrap()
                 .flatten_all()
                 .unwrap()
                 .to_vec1::<f32>()
                 .unwrap();
-            let scale = theirs.iter().fold(1f32, |a, b| a.max(b.abs()));
-            let diff = max_abs_diff(&ours, &theirs);
+            let exact: Vec<f32> = (0..m * n)
+                .map(|i| {
+                    let (r, j) = (i / n, i % n);
+                    (0..k)
+                        .map(|c| w[j][c] as f64 * x[r * k + c] as f64)
+                        .sum::<f64>() as f32
+                })
+                .collect();
+            let scale = exact.iter().fold(1f32, |a, b| a.max(b.abs()));
+            let (e_ours, e_theirs) = (max_abs_diff(&ours, &exact), max_abs_diff(&theirs, &exact));
             assert!(
-                diff <= 1e-5 * scale,
-                "{id} {name}: max diff {diff} (max |y| {scale})"
+                e_ours <= e_theirs * 1.5 + 1e-5 * scale,
+                "{id} {name} ({format:?}): our error {e_ours} vs candle's {e_theirs} (max |y| {scale})"
             );
         }
     }
-    // End to end the two differ a little more: an activation that lands on an int8 rounding
-    // boundary in one and not the other moves by a quantization step. The likelihood of real
-    // text must agree closely.
-    let llm = smollm2();
-    let reference = Llm::load(
-        &model_path(SMOLLM2),
-        SMOLLM2,
-        &LoadOptions {
-            kernels: Kernels::Candle,
-            ..LoadOptions::default()
-        },
-    )
-    .unwrap();
-    let text = "Fill the kettle with water, boil it, and pour it over the tea leaves in the pot.";
-    let tokens = llm.prompt_tokens(&Prompt::Raw(text.into())).unwrap();
-    let ours = mean_nll(|p| last_logits(&llm, p), &tokens);
-    let theirs = mean_nll(|p| last_logits(&reference, p), &tokens);
-    assert!(
-        (ours - theirs).abs() < 0.05,
-        "mean NLL ours {ours:.4} vs candle kernels {theirs:.4}"
-    );
+}
+
+#[test]
+fn quantized_and_dequantized_models_explain_text_equally_well() {
+    // End to end, the int8 activations cost little: the likelihood of real text under the
+    // quantized forward pass matches the one with every weight in f32 and an f32 KV cache.
+    for id in [SMOLLM2, GEMMA3] {
+        let llm = llm(id);
+        let reference = Llm::load(
+            &model_path(id),
+            id,
+            &LoadOptions {
+                dequantize: true,
+                ..LoadOptions::default()
+            },
+        )
+        .unwrap();
+        let text =
+            "Fill the kettle with water, boil it, and pour it over the tea leaves in the pot.";
+        let tokens = llm.prompt_tokens(&Prompt::Raw(text.into())).unwrap();
+        let ours = mean_nll(|p| last_logits(&llm, p), &tokens);
+        let theirs = mean_nll(|p| last_logits(&reference, p), &tokens);
+        assert!(
+            (ours - theirs).abs() < 0.05,
+            "{id}: mean NLL quantized {ours:.4} vs dequantized {theirs:.4}"
+        );
+    }
 }

@@ -10,8 +10,6 @@
 
 use candle_core::{Device, Tensor};
 use retask::engine::llm::LoadOptions;
-use retask::engine::models::SeqInput;
-use retask::engine::quant::Kernels;
 use retask::engine::{Llm, Prompt};
 use retask::store::Store;
 
@@ -46,7 +44,7 @@ fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
     crate::support::models::configure_threads();
     let path = Store::open_default().unwrap().ensure(SMOLLM2).unwrap().path;
     let options = LoadOptions {
-        kernels: Kernels::Candle,
+        dequantize: true,
         ..LoadOptions::default()
     };
     let llm = Llm::load(&path, SMOLLM2, &options).unwrap();
@@ -76,29 +74,12 @@ fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
             .unwrap()
         };
     let mut cache = llm.model().new_cache();
-    let ours = llm
-        .model()
-        .forward(&mut [SeqInput {
-            tokens: &tokens,
-            cache: &mut cache,
-        }])
-        .unwrap();
-    let ours: Vec<f32> = ours.squeeze(0).unwrap().to_vec1().unwrap();
+    let ours = llm.model().forward_one(&tokens, &mut cache).unwrap();
     let diff = max_abs_diff(&ours, &theirs(&mut reference, &tokens, 0));
     assert!(diff <= 1e-4, "prefill logits differ by {diff}");
     // Decode steps on top of our cache vs candle-transformers' own.
     for (pos, t) in (tokens.len()..).zip([1000u32, 2000, 3000]) {
-        let ours: Vec<f32> = llm
-            .model()
-            .forward(&mut [SeqInput {
-                tokens: &[t],
-                cache: &mut cache,
-            }])
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let ours = llm.model().forward_one(&[t], &mut cache).unwrap();
         let diff = max_abs_diff(&ours, &theirs(&mut reference, &[t], pos));
         assert!(
             diff <= 1e-4,

@@ -1,23 +1,27 @@
 //! Decoder-only language models loaded from GGUF.
 //!
 //! Every supported architecture is the same pre-norm transformer with a few switches (fused or
-//! split projections, biases, per-head Q/K norms, Gemma's sandwich norms, RoPE layout, MLP
-//! activation, sliding-window layers). [`transformer`] holds that one forward pass, written on
-//! candle-core ops; each architecture file reads its hyper-parameters from the GGUF metadata and
-//! names its weights, and nothing else. The caller owns the [`KvCache`], so one model serves
-//! any number of sequences and prefixes can be reused.
+//! split projections, biases, per-head Q/K norms, Gemma's sandwich norms, RoPE layout and
+//! scaling, MLP activation, sliding-window layers). [`transformer`] holds that one forward
+//! pass, on our own kernels and thread team; each architecture file reads its
+//! hyper-parameters from the GGUF metadata and names its weights, and nothing else. The caller
+//! owns the [`KvCache`], so one model serves any number of sequences and prefixes can be
+//! reused.
 
 mod gemma3;
 mod llama;
 mod load;
 mod phi3;
 mod qwen;
+mod rope;
 pub mod transformer;
+
+pub use load::LoadConfig;
+pub use rope::{Rope, RopeLayout};
 
 use super::error::{EngineError, Result};
 use super::gguf::GgufFile;
 use super::kv_cache::KvCache;
-use candle_core::Tensor;
 
 /// Architectures (`general.architecture`) this engine can run.
 pub const SUPPORTED_ARCHITECTURES: &[&str] =
@@ -35,39 +39,106 @@ pub struct ModelInfo {
     pub heads: usize,
     pub kv_heads: usize,
     pub head_dim: usize,
+    /// Bytes of weights one decode step reads (every matrix once, embedding row excluded).
+    pub weight_bytes: usize,
 }
 
 /// One sequence in a forward pass: new tokens to run after what its cache already holds.
 pub struct SeqInput<'a> {
     pub tokens: &'a [u32],
     pub cache: &'a mut KvCache,
+    /// Whether to compute the logits of the last new token (a prompt fed in chunks needs
+    /// them only after its last chunk).
+    pub logits: bool,
+}
+
+impl<'a> SeqInput<'a> {
+    /// New tokens whose last position's logits are wanted.
+    pub fn new(tokens: &'a [u32], cache: &'a mut KvCache) -> SeqInput<'a> {
+        SeqInput {
+            tokens,
+            cache,
+            logits: true,
+        }
+    }
+}
+
+/// Logits of the sequences of a forward pass that asked for them, in batch order; reused
+/// between passes so a decode step allocates nothing.
+#[derive(Debug, Default, Clone)]
+pub struct Logits {
+    rows: usize,
+    vocab: usize,
+    data: Vec<f32>,
+}
+
+impl Logits {
+    pub(crate) fn resize(&mut self, rows: usize, vocab: usize) {
+        self.rows = rows;
+        self.vocab = vocab;
+        if self.data.len() < rows * vocab {
+            self.data.resize(rows * vocab, 0.0);
+        }
+    }
+
+    pub(crate) fn as_mut_ptr(&mut self) -> *mut f32 {
+        self.data.as_mut_ptr()
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn vocab(&self) -> usize {
+        self.vocab
+    }
+
+    /// The logits of the `i`-th sequence that asked for them.
+    pub fn row(&self, i: usize) -> &[f32] {
+        assert!(i < self.rows, "logits row {i} of {}", self.rows);
+        &self.data[i * self.vocab..(i + 1) * self.vocab]
+    }
+
+    pub fn row_mut(&mut self, i: usize) -> &mut [f32] {
+        assert!(i < self.rows, "logits row {i} of {}", self.rows);
+        &mut self.data[i * self.vocab..(i + 1) * self.vocab]
+    }
+
+    pub fn to_vec2(&self) -> Vec<Vec<f32>> {
+        (0..self.rows).map(|i| self.row(i).to_vec()).collect()
+    }
 }
 
 /// A causal language model.
 pub trait CausalLm: Send + Sync {
     fn info(&self) -> &ModelInfo;
 
-    /// An empty cache sized for this model.
-    fn new_cache(&self) -> KvCache {
-        let i = self.info();
-        KvCache::new(i.layers, i.kv_heads, i.head_dim, i.context_length)
-    }
+    /// An empty cache laid out for this model.
+    fn new_cache(&self) -> KvCache;
 
-    /// Runs each sequence's new tokens on top of its cache (in one batched pass: the weight
+    /// Runs each sequence's new tokens on top of its cache in one batched pass (the weight
     /// matrices are read once for all rows), appends their keys/values to the caches and
-    /// returns the logits of each sequence's last token, shape `(sequences, vocab)`.
-    fn forward(&self, batch: &mut [SeqInput<'_>]) -> Result<Tensor>;
+    /// writes the logits of the last new token of each sequence with `logits: true` into
+    /// `logits` (one row each, in batch order).
+    fn forward(&self, batch: &mut [SeqInput<'_>], logits: &mut Logits) -> Result<()>;
+
+    /// The logits of the last token of `tokens` run on top of `cache` (tests, examples).
+    fn forward_one(&self, tokens: &[u32], cache: &mut KvCache) -> Result<Vec<f32>> {
+        let mut logits = Logits::default();
+        self.forward(&mut [SeqInput::new(tokens, cache)], &mut logits)?;
+        Ok(logits.row(0).to_vec())
+    }
 }
 
 /// Loads the model in `gguf`, dispatching on `general.architecture`.
-pub fn load(gguf: &mut GgufFile) -> Result<Box<dyn CausalLm>> {
+pub fn load(gguf: &mut GgufFile, config: &LoadConfig) -> Result<Box<dyn CausalLm>> {
     let arch = gguf.architecture()?;
     let model = match arch.as_str() {
-        "llama" | "mistral" => llama::load(gguf, &arch)?,
-        "qwen2" => qwen::load_qwen2(gguf)?,
-        "qwen3" => qwen::load_qwen3(gguf)?,
-        "gemma3" => gemma3::load(gguf)?,
-        "phi3" => phi3::load(gguf)?,
+        "llama" | "mistral" => llama::load(gguf, &arch, config)?,
+        "qwen2" => qwen::load_qwen2(gguf, config)?,
+        "qwen3" => qwen::load_qwen3(gguf, config)?,
+        "gemma3" => gemma3::load(gguf, config)?,
+        "phi3" => phi3::load(gguf, config)?,
         _ => {
             return Err(EngineError::UnsupportedArchitecture {
                 path: gguf.path().to_owned(),

@@ -1,33 +1,42 @@
 //! The one forward pass all supported architectures share: a pre-norm decoder-only
-//! transformer with grouped-query attention and a gated MLP.
+//! transformer with grouped-query attention and a gated MLP, on our kernels
+//! ([`crate::engine::quant`]) and the process-wide thread team
+//! ([`crate::engine::threads`]).
 //!
-//! Data flows top to bottom: token embedding, then per layer attention (norm, Q/K/V projection,
-//! optional per-head Q/K norm, RoPE, cache append, masked softmax attention, output projection,
-//! optional post-norm, residual) and MLP (norm, gate/up, activation, down, optional post-norm,
-//! residual), then the final norm and the output head on each sequence's last position.
+//! Data flows top to bottom. Per layer, as team operations (each ends at a barrier):
 //!
-//! Rows of every sequence in a batch go through the projections and the MLP together (the
-//! weights are read once per pass); only attention runs per sequence, against that sequence's
-//! own cache.
+//! 1. per row: (the previous layer's post-MLP norm and residual,) attention norm, activations
+//!    quantized once for Q, K and V;
+//! 2. Q, K and V products as one operation over the groups of all three matrices;
+//! 3. per (row, head): Q/K norms, RoPE, keys and values into the caches;
+//! 4. per (sequence, head, block of query rows): attention against the cache;
+//! 5. per row: the attention output quantized for the output projection;
+//! 6. output projection, added to the residual stream in its epilogue (or kept for Gemma's
+//!    post-attention norm);
+//! 7. per row: (post-attention norm and residual,) MLP norm, activations quantized once for
+//!    gate and up;
+//! 8. gate and up over the same output columns at once, the activation function applied and
+//!    the result quantized for the down projection in the same chunk (chunks are whole
+//!    quantization blocks);
+//! 9. down projection, added to the residual stream (or kept for the post-MLP norm).
+//!
+//! Then the final norm and the output head, only for the rows whose logits are wanted.
+//!
+//! Rows of every sequence in a batch go through the products together (the weights are read
+//! once per pass); attention runs per sequence against that sequence's own cache. Every row
+//! is computed by the same operations in the same order whichever batch it is in and however
+//! its prompt was chunked, so batched, chunked and single decoding agree bit for bit.
+//!
+//! Numerics follow ggml: RMS norm sums squares in f64; activations are quantized per matrix
+//! input as ggml quantizes them; keys and values are stored in f16 (f32 in reference mode).
 
-use super::{CausalLm, ModelInfo, SeqInput};
+use super::rope::Rope;
+use super::{CausalLm, Logits, ModelInfo, SeqInput};
 use crate::engine::error::{EngineError, Result};
-use crate::engine::gguf::GgufFile;
-use crate::engine::kv_cache::KvCache;
-use crate::engine::quant::{BlockFormat, BlockMatrix, Kernels, QuantizedRows};
-use candle_core::quantized::{QMatMul, QTensor};
-use candle_core::{DType, Device, Module, Tensor, D};
-use std::sync::Arc;
-
-/// How RoPE pairs up the dimensions of a head.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RopeLayout {
-    /// Adjacent pairs `(2i, 2i+1)`: llama.cpp's "normal" RoPE. Llama-family GGUF files have
-    /// their Q/K rows permuted at conversion so that this layout is correct for them.
-    Interleaved,
-    /// First half against second half (GPT-NeoX): Qwen, Gemma, Phi-3.
-    Halves,
-}
+use crate::engine::kv_cache::{KvCache, KvPrecision, LayerShape};
+use crate::engine::quant::{ActKind, Activations, Matrix, GROUP};
+use crate::engine::threads::{self, Buf, Member};
+use std::sync::Mutex;
 
 /// The MLP's gate activation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -37,182 +46,54 @@ pub enum Activation {
     GeluTanh,
 }
 
-/// Precomputed RoPE tables for one base frequency.
-pub struct Rope {
-    cos: Tensor,
-    sin: Tensor,
-    layout: RopeLayout,
-}
-
-impl Rope {
-    pub fn new(
-        head_dim: usize,
-        base: f32,
-        max_positions: usize,
-        layout: RopeLayout,
-    ) -> Result<Rope> {
-        let inv_freq: Vec<f32> = (0..head_dim)
-            .step_by(2)
-            .map(|i| 1.0 / base.powf(i as f32 / head_dim as f32))
-            .collect();
-        let half = inv_freq.len();
-        let mut angles = Vec::with_capacity(max_positions * half);
-        for p in 0..max_positions {
-            angles.extend(inv_freq.iter().map(|f| p as f32 * f));
-        }
-        let angles = Tensor::from_vec(angles, (max_positions, half), &Device::Cpu)?;
-        Ok(Rope {
-            cos: angles.cos()?,
-            sin: angles.sin()?,
-            layout,
-        })
-    }
-
-    /// Rotates `x` of shape `(heads, n, head_dim)` whose rows sit at positions `start..start+n`.
-    fn apply(&self, x: &Tensor, start: usize) -> Result<Tensor> {
-        let n = x.dim(1)?;
-        let cos = self.cos.narrow(0, start, n)?;
-        let sin = self.sin.narrow(0, start, n)?;
-        let x = x.unsqueeze(0)?.contiguous()?;
-        let y = match self.layout {
-            RopeLayout::Interleaved => candle_nn::rotary_emb::rope_i(&x, &cos, &sin)?,
-            RopeLayout::Halves => candle_nn::rotary_emb::rope(&x, &cos, &sin)?,
-        };
-        Ok(y.squeeze(0)?)
-    }
-}
-
-/// RMS norm with a learned scale.
-pub struct RmsNorm {
-    weight: Tensor,
-    eps: f32,
-}
-
-impl RmsNorm {
-    pub fn load(gguf: &mut GgufFile, name: &str, eps: f32) -> Result<RmsNorm> {
-        let weight = gguf.tensor(name)?.dequantize(&Device::Cpu)?;
-        Ok(RmsNorm { weight, eps })
-    }
-
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(candle_nn::ops::rms_norm(
-            &x.contiguous()?,
-            &self.weight,
-            self.eps,
-        )?)
-    }
-}
-
-/// A (usually quantized) weight matrix applied to rows, with an optional bias.
-pub struct Linear {
-    weight: LinearWeight,
-    bias: Option<Tensor>,
-    out_features: usize,
-}
-
-/// Who computes the product: our block kernels for the 32-value formats (candle's are scalar
-/// for Q4_1 and Q5_0), candle for everything else (K-quants, floats).
-enum LinearWeight {
-    Blocks(BlockMatrix),
-    Candle(QMatMul),
-}
-
-thread_local! {
-    /// Quantized activations, reused across calls so the decode loop does not allocate them.
-    static ACTIVATIONS: std::cell::RefCell<QuantizedRows> = std::cell::RefCell::new(QuantizedRows::default());
-}
-
-impl Linear {
-    pub fn load(gguf: &mut GgufFile, name: &str) -> Result<Linear> {
-        let kernels = gguf.kernels();
-        Self::from_qtensor(gguf.tensor(&format!("{name}.weight"))?, None, kernels)
-    }
-
-    pub fn load_with_bias(gguf: &mut GgufFile, name: &str) -> Result<Linear> {
-        let weight = gguf.tensor(&format!("{name}.weight"))?;
-        let bias = gguf
-            .tensor(&format!("{name}.bias"))?
-            .dequantize(&Device::Cpu)?;
-        Self::from_qtensor(weight, Some(bias), gguf.kernels())
-    }
-
-    pub fn from_qtensor(weight: QTensor, bias: Option<Tensor>, kernels: Kernels) -> Result<Linear> {
-        let dims = weight.shape().dims().to_vec();
-        let out_features = dims[0];
-        let blocks = match (
-            kernels,
-            BlockFormat::from_ggml(weight.dtype()),
-            dims.as_slice(),
-        ) {
-            (Kernels::Native, Some(format), &[rows, cols]) => {
-                BlockMatrix::new(format, rows, cols, weight.data()?.into_owned())
-            }
-            _ => None,
-        };
-        let weight = match blocks {
-            Some(m) => LinearWeight::Blocks(m),
-            None => LinearWeight::Candle(QMatMul::from_qtensor(weight)?),
-        };
-        Ok(Linear {
-            weight,
-            bias,
-            out_features,
-        })
-    }
-
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = match &self.weight {
-            LinearWeight::Candle(w) => w.forward(x)?,
-            LinearWeight::Blocks(w) => {
-                let (m, k) = x.dims2()?;
-                let x = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-                let mut out = vec![0f32; m * w.rows()];
-                // Taken out of the slot, not borrowed across the product: while this thread
-                // waits inside the parallel product it may run a task of another forward pass
-                // (work stealing), which then finds an empty buffer instead of a held borrow.
-                let mut a = ACTIVATIONS.with(|slot| std::mem::take(&mut *slot.borrow_mut()));
-                a.quantize(&x, m, k);
-                w.matmul(&a, &mut out);
-                ACTIVATIONS.with(|slot| *slot.borrow_mut() = a);
-                Tensor::from_vec(out, (m, w.rows()), &Device::Cpu)?
-            }
-        };
-        Ok(match &self.bias {
-            Some(b) => y.broadcast_add(b)?,
-            None => y,
-        })
-    }
-}
-
 /// Q, K and V projections: three matrices, or one fused matrix (Phi-3) split by rows.
-pub enum QkvProjection {
-    Split { q: Linear, k: Linear, v: Linear },
-    Fused(Linear),
+#[allow(clippy::large_enum_variant)] // one per layer
+pub enum Qkv {
+    Split { q: Matrix, k: Matrix, v: Matrix },
+    Fused(Matrix),
 }
 
 /// The gate and up projections: two matrices, or one fused matrix (Phi-3), gate rows first.
-pub enum GateUpProjection {
-    Split { gate: Linear, up: Linear },
-    Fused(Linear),
+pub enum GateUp {
+    Split { gate: Matrix, up: Matrix },
+    Fused(Matrix),
 }
 
 /// One transformer block's weights and switches.
 pub struct Layer {
-    pub attn_norm: RmsNorm,
-    pub qkv: QkvProjection,
+    pub attn_norm: Vec<f32>,
+    pub qkv: Qkv,
     /// Per-head RMS norms on queries and keys (Qwen 3, Gemma 3).
-    pub q_norm: Option<RmsNorm>,
-    pub k_norm: Option<RmsNorm>,
-    pub attn_output: Linear,
+    pub q_norm: Option<Vec<f32>>,
+    pub k_norm: Option<Vec<f32>>,
+    pub attn_output: Matrix,
     /// Norm on the attention output before the residual add (Gemma's sandwich norm).
-    pub post_attn_norm: Option<RmsNorm>,
-    pub ffn_norm: RmsNorm,
-    pub gate_up: GateUpProjection,
-    pub ffn_down: Linear,
-    pub post_ffn_norm: Option<RmsNorm>,
+    pub post_attn_norm: Option<Vec<f32>>,
+    pub ffn_norm: Vec<f32>,
+    pub gate_up: GateUp,
+    pub ffn_down: Matrix,
+    pub post_ffn_norm: Option<Vec<f32>>,
+    /// Width of the MLP.
+    pub ffn: usize,
     /// Attend only to the last `n` positions (Gemma's local layers).
     pub sliding_window: Option<usize>,
-    pub rope: Arc<Rope>,
+    /// Index of this layer's RoPE in the model's list.
+    pub rope: usize,
+}
+
+impl Layer {
+    fn matrices(&self) -> Vec<&Matrix> {
+        let mut out = match &self.qkv {
+            Qkv::Split { q, k, v } => vec![q, k, v],
+            Qkv::Fused(m) => vec![m],
+        };
+        match &self.gate_up {
+            GateUp::Split { gate, up } => out.extend([gate, up]),
+            GateUp::Fused(m) => out.push(m),
+        }
+        out.extend([&self.attn_output, &self.ffn_down]);
+        out
+    }
 }
 
 /// Hyper-parameters the forward pass needs beyond the per-layer weights.
@@ -222,167 +103,168 @@ pub struct Hyper {
     /// Multiply embeddings by this (Gemma: sqrt(hidden)).
     pub embedding_scale: Option<f32>,
     pub attention_scale: f32,
+    pub rms_eps: f32,
+    /// `cap · tanh(logit / cap)` on the output logits.
+    pub final_logit_softcap: Option<f32>,
+}
+
+/// Which activation forms each kind of matrix input needs, over all layers.
+#[derive(Default, Clone)]
+struct InputKinds {
+    hidden: Vec<ActKind>,
+    attn: Vec<ActKind>,
+    ffn: Vec<ActKind>,
+    head: Vec<ActKind>,
+}
+
+fn add_kind(kinds: &mut Vec<ActKind>, m: &Matrix) {
+    if !kinds.contains(&m.act_kind()) {
+        kinds.push(m.act_kind());
+    }
 }
 
 /// A loaded decoder-only transformer.
 pub struct Transformer {
     hyper: Hyper,
-    embedding: QTensor,
+    /// Token embeddings; also the output head when the file has no `output.weight`.
+    embedding: Matrix,
+    output: Option<Matrix>,
     layers: Vec<Layer>,
-    output_norm: RmsNorm,
-    output: Linear,
+    output_norm: Vec<f32>,
+    ropes: Vec<Rope>,
+    kinds: InputKinds,
+    kv_precision: KvPrecision,
+    /// Buffers of finished passes, reused by the next (one per concurrent pass).
+    scratch: Mutex<Vec<Scratch>>,
 }
 
+/// Where one row of a pass comes from.
+#[derive(Clone, Copy, Default)]
+struct RowInfo {
+    seq: usize,
+    pos: usize,
+}
+
+/// One sequence of a pass.
+#[derive(Clone, Copy, Default)]
+struct SeqPlan {
+    row0: usize,
+    n: usize,
+    start: usize,
+    /// Index among the logits rows, if wanted.
+    logits: Option<usize>,
+}
+
+/// The buffers of one forward pass, sized on demand and kept for the next.
+#[derive(Default)]
+struct Scratch {
+    rows: Vec<RowInfo>,
+    seqs: Vec<SeqPlan>,
+    /// Residual stream, rows × hidden.
+    x: Buf<f32>,
+    /// Sub-block output before a post-norm, rows × hidden.
+    o: Buf<f32>,
+    hidden_act: Activations,
+    /// Q | K | V per row.
+    qkv: Buf<f32>,
+    attn: Buf<f32>,
+    attn_act: Activations,
+    gate: Buf<f32>,
+    up: Buf<f32>,
+    ffn_act: Activations,
+    head_act: Activations,
+    /// cos and sin per (rope, row, pair).
+    cos: Buf<f32>,
+    sin: Buf<f32>,
+    /// Per team member: a row of `hidden`, attention scores, key/value rows.
+    member: Vec<Buf<f32>>,
+}
+
+/// Query rows of one sequence and head handled by one attention task.
+const QUERY_BLOCK: usize = 16;
+
 impl Transformer {
-    /// Assembles a model; `output` defaults to the (tied) embedding matrix.
     pub fn new(
-        gguf: &mut GgufFile,
         hyper: Hyper,
+        embedding: Matrix,
+        output: Option<Matrix>,
         layers: Vec<Layer>,
-        output_norm: RmsNorm,
+        ropes: Vec<Rope>,
+        output_norm: Vec<f32>,
+        kv_precision: KvPrecision,
     ) -> Result<Transformer> {
-        let embedding = gguf.tensor("token_embd.weight")?;
-        let output = if gguf.has_tensor("output.weight") {
-            Linear::load(gguf, "output")?
-        } else {
-            let kernels = gguf.kernels();
-            Linear::from_qtensor(gguf.tensor("token_embd.weight")?, None, kernels)?
-        };
-        let emb_dims = embedding.shape().dims().to_vec();
-        if emb_dims.len() != 2 || emb_dims[1] != hyper.info.hidden {
-            return Err(EngineError::Tensor {
-                path: gguf.path().to_owned(),
-                name: "token_embd.weight".into(),
-                problem: format!(
-                    "has shape {emb_dims:?}, expected (vocab, {})",
-                    hyper.info.hidden
-                ),
-            });
-        }
         let mut hyper = hyper;
-        hyper.info.vocab_size = output.out_features;
+        let head = output.as_ref().unwrap_or(&embedding);
+        hyper.info.vocab_size = head.rows();
+        let mut kinds = InputKinds::default();
+        let mut bytes = head.bytes();
+        for layer in &layers {
+            match &layer.qkv {
+                Qkv::Split { q, k, v } => [q, k, v]
+                    .iter()
+                    .for_each(|m| add_kind(&mut kinds.hidden, m)),
+                Qkv::Fused(m) => add_kind(&mut kinds.hidden, m),
+            }
+            match &layer.gate_up {
+                GateUp::Split { gate, up } => [gate, up]
+                    .iter()
+                    .for_each(|m| add_kind(&mut kinds.hidden, m)),
+                GateUp::Fused(m) => add_kind(&mut kinds.hidden, m),
+            }
+            add_kind(&mut kinds.attn, &layer.attn_output);
+            add_kind(&mut kinds.ffn, &layer.ffn_down);
+            bytes += layer.matrices().iter().map(|m| m.bytes()).sum::<usize>();
+        }
+        add_kind(&mut kinds.head, head);
+        if let Some(first) = layers.first() {
+            if let Some((i, l)) = layers.iter().enumerate().find(|(_, l)| l.ffn != first.ffn) {
+                return Err(EngineError::Options(format!(
+                    "layer {i} has an MLP of width {} but layer 0 of {}: varying widths are not supported",
+                    l.ffn, first.ffn
+                )));
+            }
+        }
+        hyper.info.weight_bytes = bytes;
+        for (i, layer) in layers.iter().enumerate() {
+            let align = block_align(&kinds.ffn);
+            if layer.ffn % align != 0 || layer.rope >= ropes.len() {
+                return Err(EngineError::Options(format!(
+                    "layer {i}: MLP width {} is not a multiple of {align}",
+                    layer.ffn
+                )));
+            }
+        }
         Ok(Transformer {
             hyper,
             embedding,
+            output,
             layers,
             output_norm,
-            output,
+            ropes,
+            kinds,
+            kv_precision,
+            scratch: Mutex::new(Vec::new()),
         })
     }
 
-    fn attention(
-        &self,
-        layer_idx: usize,
-        layer: &Layer,
-        q: &Tensor,
-        k: &Tensor,
-        v: &Tensor,
-        cache: &mut KvCache,
-    ) -> Result<Tensor> {
+    fn head(&self) -> &Matrix {
+        self.output.as_ref().unwrap_or(&self.embedding)
+    }
+
+    fn layer_shapes(&self) -> Vec<LayerShape> {
+        self.layers
+            .iter()
+            .map(|l| LayerShape {
+                kv_heads: self.hyper.info.kv_heads,
+                head_dim: self.hyper.info.head_dim,
+                window: l.sliding_window,
+            })
+            .collect()
+    }
+
+    fn validate(&self, batch: &[SeqInput<'_>]) -> Result<()> {
         let info = &self.hyper.info;
-        let (n, hd) = (q.dim(0)?, info.head_dim);
-        let start = cache.len();
-        // (n, heads*hd) -> (heads, n, hd)
-        let heads = |x: &Tensor, h: usize| -> Result<Tensor> {
-            Ok(x.reshape((n, h, hd))?.transpose(0, 1)?.contiguous()?)
-        };
-        let mut q = heads(q, info.heads)?;
-        let mut k = heads(k, info.kv_heads)?;
-        let v = heads(v, info.kv_heads)?;
-        if let Some(norm) = &layer.q_norm {
-            q = norm.forward(&q)?;
-        }
-        if let Some(norm) = &layer.k_norm {
-            k = norm.forward(&k)?;
-        }
-        let q = layer.rope.apply(&q, start)?;
-        let k = layer.rope.apply(&k, start)?;
-        let (mut keys, mut values) = cache.append(layer_idx, &k, &v)?;
-        let total = start + n;
-        let mut key_offset = 0;
-        if let (Some(w), 1) = (layer.sliding_window, n) {
-            // One query: the window is a contiguous range of keys, no mask needed.
-            if total > w {
-                key_offset = total - w;
-                keys = keys.narrow(1, key_offset, w)?;
-                values = values.narrow(1, key_offset, w)?;
-            }
-        }
-        let group = info.heads / info.kv_heads;
-        // Queries of the heads sharing one KV head become one matrix: (kv_heads, group*n, hd).
-        let q = q.reshape((info.kv_heads, group * n, hd))?;
-        let scores = (q.matmul(&keys.t()?)? * self.hyper.attention_scale as f64)?;
-        let kv_len = keys.dim(1)?;
-        let scores = if n > 1 {
-            let mask = causal_mask(n, start, key_offset, kv_len, layer.sliding_window)?;
-            scores
-                .reshape((info.kv_heads, group, n, kv_len))?
-                .broadcast_add(&mask)?
-                .reshape((info.kv_heads, group * n, kv_len))?
-        } else {
-            scores
-        };
-        let probs = candle_nn::ops::softmax_last_dim(&scores)?;
-        let out = probs.matmul(&values.contiguous()?)?; // (kv_heads, group*n, hd)
-        Ok(out
-            .reshape((info.heads, n, hd))?
-            .transpose(0, 1)?
-            .reshape((n, info.heads * hd))?)
-    }
-
-    fn mlp(&self, layer: &Layer, x: &Tensor) -> Result<Tensor> {
-        let (gate, up) = match &layer.gate_up {
-            GateUpProjection::Split { gate, up } => (gate.forward(x)?, up.forward(x)?),
-            GateUpProjection::Fused(w) => {
-                let y = w.forward(x)?;
-                let half = y.dim(D::Minus1)? / 2;
-                (
-                    y.narrow(D::Minus1, 0, half)?,
-                    y.narrow(D::Minus1, half, half)?,
-                )
-            }
-        };
-        let gate = match self.hyper.activation {
-            Activation::Silu => candle_nn::ops::silu(&gate)?,
-            Activation::GeluTanh => gate.gelu()?,
-        };
-        layer.ffn_down.forward(&(gate * up)?)
-    }
-}
-
-/// Additive mask `(n, kv_len)`: query `i` sits at position `start + i`; key `j` at
-/// `key_offset + j`. A key is visible if it is not in the future and, for sliding-window
-/// layers, fewer than `window` positions back (llama.cpp's and Hugging Face's convention).
-fn causal_mask(
-    n: usize,
-    start: usize,
-    key_offset: usize,
-    kv_len: usize,
-    window: Option<usize>,
-) -> Result<Tensor> {
-    let mut mask = vec![0f32; n * kv_len];
-    for i in 0..n {
-        let p = start + i;
-        for j in 0..kv_len {
-            let kp = key_offset + j;
-            let visible = kp <= p && window.is_none_or(|w| p - kp < w);
-            if !visible {
-                mask[i * kv_len + j] = f32::NEG_INFINITY;
-            }
-        }
-    }
-    Ok(Tensor::from_vec(mask, (n, kv_len), &Device::Cpu)?)
-}
-
-impl CausalLm for Transformer {
-    fn info(&self) -> &ModelInfo {
-        &self.hyper.info
-    }
-
-    fn forward(&self, batch: &mut [SeqInput<'_>]) -> Result<Tensor> {
-        let info = &self.hyper.info;
-        let mut ids = Vec::new();
-        for seq in batch.iter_mut() {
+        for seq in batch {
             if seq.tokens.is_empty() {
                 return Err(EngineError::Options(
                     "a sequence in the batch has no new tokens".into(),
@@ -401,72 +283,568 @@ impl CausalLm for Transformer {
                     info.vocab_size
                 )));
             }
-            seq.cache.reserve(seq.tokens.len())?;
-            ids.extend_from_slice(seq.tokens);
+            let shapes_match = seq.cache.layers() == self.layers.len()
+                && (0..self.layers.len()).all(|i| {
+                    let s = seq.cache.shape(i);
+                    s.kv_heads == info.kv_heads
+                        && s.head_dim == info.head_dim
+                        && s.window == self.layers[i].sliding_window
+                });
+            if !shapes_match || seq.cache.precision() != self.kv_precision {
+                return Err(EngineError::Options(
+                    "a KV cache of another model was passed to this model".into(),
+                ));
+            }
         }
-        let ids = Tensor::new(ids.as_slice(), &Device::Cpu)?;
-        let mut x = self.embedding.embedding(&ids)?;
-        if let Some(scale) = self.hyper.embedding_scale {
-            x = (x * scale as f64)?;
+        Ok(())
+    }
+}
+
+/// Alignment (in values) of chunks whose outputs are quantized for `kinds`.
+fn block_align(kinds: &[ActKind]) -> usize {
+    kinds
+        .iter()
+        .map(|k| match k {
+            ActKind::F32 => GROUP,
+            ActKind::Q8 => 32,
+            ActKind::Q8K => 256,
+        })
+        .max()
+        .unwrap_or(GROUP)
+        .max(GROUP)
+}
+
+impl Scratch {
+    fn prepare(
+        &mut self,
+        model: &Transformer,
+        m: usize,
+        n_logits: usize,
+        threads: usize,
+        max_kv: usize,
+    ) {
+        let info = &model.hyper.info;
+        let (hidden, hd) = (info.hidden, info.head_dim);
+        let q_w = info.heads * hd;
+        let qkv_w = q_w + 2 * info.kv_heads * hd;
+        let ffn = model.layers.iter().map(|l| l.ffn).max().unwrap_or(0);
+        self.x.resize(m * hidden);
+        self.o.resize(m * hidden);
+        self.qkv.resize(m * qkv_w);
+        self.attn.resize(m * q_w);
+        self.gate.resize(m * ffn);
+        self.up.resize(m * ffn);
+        self.hidden_act.resize(m, hidden, &model.kinds.hidden);
+        self.attn_act.resize(m, q_w, &model.kinds.attn);
+        self.ffn_act.resize(m, ffn, &model.kinds.ffn);
+        self.head_act.resize(n_logits, hidden, &model.kinds.head);
+        let pairs: usize = model.ropes.iter().map(|r| r.pairs()).max().unwrap_or(0);
+        self.cos.resize(model.ropes.len() * m * pairs);
+        self.sin.resize(model.ropes.len() * m * pairs);
+        while self.member.len() < threads {
+            self.member.push(Buf::default());
         }
-        let q_width = info.heads * info.head_dim;
-        let kv_width = info.kv_heads * info.head_dim;
-        for (layer_idx, layer) in self.layers.iter().enumerate() {
-            let h = layer.attn_norm.forward(&x)?;
-            let (q, k, v) = match &layer.qkv {
-                QkvProjection::Split { q, k, v } => {
-                    (q.forward(&h)?, k.forward(&h)?, v.forward(&h)?)
-                }
-                QkvProjection::Fused(w) => {
-                    let y = w.forward(&h)?;
-                    (
-                        y.narrow(1, 0, q_width)?,
-                        y.narrow(1, q_width, kv_width)?,
-                        y.narrow(1, q_width + kv_width, kv_width)?,
-                    )
-                }
+        let per_member = member_scratch_len(hidden, hd, max_kv);
+        for b in &mut self.member[..threads] {
+            b.resize(per_member);
+        }
+    }
+}
+
+/// Per-member scratch: a hidden row, then per query of a block: scores over the keys, and
+/// two head-sized rows (a key or value as f32, an output accumulator).
+fn member_scratch_len(hidden: usize, hd: usize, max_kv: usize) -> usize {
+    hidden + QUERY_BLOCK * (max_kv + hd) + 2 * hd
+}
+
+/// `out = x / rms(x) · w`, as ggml (`rms_norm` then `mul`): squares summed in f64.
+fn rms_norm(x: &[f32], w: &[f32], eps: f32, out: &mut [f32]) {
+    let sum: f64 = x.iter().map(|&v| (v * v) as f64).sum();
+    let mean = (sum / x.len() as f64) as f32;
+    let scale = 1.0 / (mean + eps).sqrt();
+    for ((o, &v), &w) in out.iter_mut().zip(x).zip(w) {
+        *o = (v * scale) * w;
+    }
+}
+
+/// The same in place.
+fn rms_norm_in_place(x: &mut [f32], w: &[f32], eps: f32) {
+    let sum: f64 = x.iter().map(|&v| (v * v) as f64).sum();
+    let mean = (sum / x.len() as f64) as f32;
+    let scale = 1.0 / (mean + eps).sqrt();
+    for (v, &w) in x.iter_mut().zip(w) {
+        *v = (*v * scale) * w;
+    }
+}
+
+fn gelu_tanh(x: f32) -> f32 {
+    const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+    0.5 * x * (1.0 + (SQRT_2_OVER_PI * x * (1.0 + 0.044715 * x * x)).tanh())
+}
+
+fn silu(x: f32) -> f32 {
+    x / (1.0 + (-x).exp())
+}
+
+/// `Σ a·b` in sixteen lanes (vectorizable without reassociation), then combined pairwise.
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0f32; 16];
+    let chunks = a.len() / 16;
+    for c in 0..chunks {
+        let (x, y) = (&a[16 * c..16 * c + 16], &b[16 * c..16 * c + 16]);
+        for i in 0..16 {
+            lanes[i] = x[i].mul_add(y[i], lanes[i]);
+        }
+    }
+    let mut tail = 0f32;
+    for i in 16 * chunks..a.len() {
+        tail = a[i].mul_add(b[i], tail);
+    }
+    let mut width = 16;
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            lanes[i] += lanes[i + width];
+        }
+    }
+    lanes[0] + tail
+}
+
+impl CausalLm for Transformer {
+    fn info(&self) -> &ModelInfo {
+        &self.hyper.info
+    }
+
+    fn new_cache(&self) -> KvCache {
+        KvCache::with_shapes(
+            &self.layer_shapes(),
+            self.hyper.info.context_length,
+            self.kv_precision,
+        )
+    }
+
+    fn forward(&self, batch: &mut [SeqInput<'_>], logits: &mut Logits) -> Result<()> {
+        self.validate(batch)?;
+        let m: usize = batch.iter().map(|s| s.tokens.len()).sum();
+        let n_logits = batch.iter().filter(|s| s.logits).count();
+        let max_kv = batch
+            .iter()
+            .map(|s| s.cache.len() + s.tokens.len())
+            .max()
+            .unwrap_or(0);
+        let team = threads::team();
+        let mut scratch = self
+            .scratch
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default();
+        scratch.prepare(self, m, n_logits, team.threads(), max_kv);
+        scratch.rows.clear();
+        scratch.seqs.clear();
+        let mut logit_row = 0;
+        for (s, seq) in batch.iter_mut().enumerate() {
+            seq.cache.reserve(seq.tokens.len());
+            let start = seq.cache.len();
+            scratch.seqs.push(SeqPlan {
+                row0: scratch.rows.len(),
+                n: seq.tokens.len(),
+                start,
+                logits: seq.logits.then(|| {
+                    logit_row += 1;
+                    logit_row - 1
+                }),
+            });
+            scratch.rows.extend((0..seq.tokens.len()).map(|i| RowInfo {
+                seq: s,
+                pos: start + i,
+            }));
+        }
+        logits.resize(n_logits, self.hyper.info.vocab_size);
+        {
+            let tokens: Vec<&[u32]> = batch.iter().map(|s| s.tokens).collect();
+            let caches: Vec<&KvCache> = batch.iter().map(|s| &*s.cache).collect();
+            let pass = Pass {
+                model: self,
+                s: &scratch,
+                tokens: &tokens,
+                caches: &caches,
+                logits: LogitsPtr(logits.as_mut_ptr()),
+                m,
             };
-            let mut outputs = Vec::with_capacity(batch.len());
-            let mut row = 0;
-            for seq in batch.iter_mut() {
-                let n = seq.tokens.len();
-                let rows = |t: &Tensor| t.narrow(0, row, n);
-                outputs.push(self.attention(
-                    layer_idx,
-                    layer,
-                    &rows(&q)?,
-                    &rows(&k)?,
-                    &rows(&v)?,
-                    seq.cache,
-                )?);
-                row += n;
-            }
-            let attn = if outputs.len() == 1 {
-                outputs.pop().expect("one output")
-            } else {
-                Tensor::cat(&outputs, 0)?
-            };
-            let mut o = layer.attn_output.forward(&attn)?;
-            if let Some(norm) = &layer.post_attn_norm {
-                o = norm.forward(&o)?;
-            }
-            x = (x + o)?;
-            let h = layer.ffn_norm.forward(&x)?;
-            let mut m = self.mlp(layer, &h)?;
-            if let Some(norm) = &layer.post_ffn_norm {
-                m = norm.forward(&m)?;
-            }
-            x = (x + m)?;
+            team.run(&|member| pass.run(member));
         }
-        let mut last_rows = Vec::with_capacity(batch.len());
-        let mut row = 0;
         for seq in batch.iter_mut() {
-            row += seq.tokens.len();
-            last_rows.push(row as u32 - 1);
             seq.cache.advance(seq.tokens.len());
         }
-        let last = x.index_select(&Tensor::new(last_rows.as_slice(), &Device::Cpu)?, 0)?;
-        let h = self.output_norm.forward(&last)?;
-        Ok(self.output.forward(&h)?.to_dtype(DType::F32)?)
+        self.scratch
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(scratch);
+        Ok(())
+    }
+}
+
+struct LogitsPtr(*mut f32);
+// SAFETY: members write disjoint logits elements (by output-head group).
+unsafe impl Sync for LogitsPtr {}
+
+/// One forward pass, run by every member of the team.
+struct Pass<'a> {
+    model: &'a Transformer,
+    s: &'a Scratch,
+    tokens: &'a [&'a [u32]],
+    caches: &'a [&'a KvCache],
+    logits: LogitsPtr,
+    m: usize,
+}
+
+impl Pass<'_> {
+    // SAFETY (throughout): every buffer range written between two barriers is written by the
+    // one member that took the chunk containing it, and read only after the next barrier.
+    fn run(&self, me: &Member<'_>) {
+        let model = self.model;
+        let info = &model.hyper.info;
+        let (m, hidden) = (self.m, info.hidden);
+        let s = self.s;
+        let eps = model.hyper.rms_eps;
+        let mine = &s.member[me.id()];
+        // Embeddings and the RoPE angles of every row.
+        me.for_each_split(m, 1, 4, |rows| unsafe {
+            for r in rows {
+                let info_r = s.rows[r];
+                let token = self.tokens[info_r.seq][info_r.pos - s.seqs[info_r.seq].start] as usize;
+                let x = s.x.slice_mut(r * hidden..(r + 1) * hidden);
+                model.embedding.dequantize_row(token, x);
+                if let Some(scale) = model.hyper.embedding_scale {
+                    x.iter_mut().for_each(|v| *v *= scale);
+                }
+                for (ri, rope) in model.ropes.iter().enumerate() {
+                    let pairs = rope.pairs();
+                    let stride = s.cos.len() / model.ropes.len().max(1);
+                    let at = ri * stride + r * pairs;
+                    rope.angles(
+                        info_r.pos,
+                        s.cos.slice_mut(at..at + pairs),
+                        s.sin.slice_mut(at..at + pairs),
+                    );
+                }
+            }
+        });
+        for (li, layer) in model.layers.iter().enumerate() {
+            let prev_post = li
+                .checked_sub(1)
+                .and_then(|p| model.layers[p].post_ffn_norm.as_ref());
+            // 1. attention norm (after the previous layer's post-MLP norm).
+            me.for_each_split(m, 1, 4, |rows| unsafe {
+                let h = mine.slice_mut(0..hidden);
+                for r in rows {
+                    let x = s.x.slice_mut(r * hidden..(r + 1) * hidden);
+                    if let Some(w) = prev_post {
+                        let o = s.o.slice_mut(r * hidden..(r + 1) * hidden);
+                        rms_norm_in_place(o, w, eps);
+                        x.iter_mut().zip(o.iter()).for_each(|(x, o)| *x += o);
+                    }
+                    rms_norm(x, &layer.attn_norm, eps, h);
+                    s.hidden_act.set_row(r, h);
+                }
+            });
+            self.qkv(me, layer);
+            self.rope_and_cache(me, li, layer);
+            self.attention(me, li, layer);
+            // 5. quantize the attention output.
+            let q_w = info.heads * info.head_dim;
+            me.for_each_split(m, 1, 4, |rows| unsafe {
+                for r in rows {
+                    s.attn_act.set_row(r, s.attn.slice(r * q_w..(r + 1) * q_w));
+                }
+            });
+            // 6. output projection into the residual stream (or `o` for a post-norm).
+            let post_attn = layer.post_attn_norm.as_ref();
+            let (out, accumulate) = match post_attn {
+                Some(_) => (unsafe { s.o.ptr() }, false),
+                None => (unsafe { s.x.ptr() }, true),
+            };
+            let w = &layer.attn_output;
+            me.for_each_split(w.groups(), 1, 4, |g| unsafe {
+                w.matmul_groups(&s.attn_act, g, out, hidden, 0, accumulate)
+            });
+            // 7. post-attention norm, MLP norm.
+            me.for_each_split(m, 1, 4, |rows| unsafe {
+                let h = mine.slice_mut(0..hidden);
+                for r in rows {
+                    let x = s.x.slice_mut(r * hidden..(r + 1) * hidden);
+                    if let Some(w) = post_attn {
+                        let o = s.o.slice_mut(r * hidden..(r + 1) * hidden);
+                        rms_norm_in_place(o, w, eps);
+                        x.iter_mut().zip(o.iter()).for_each(|(x, o)| *x += o);
+                    }
+                    rms_norm(x, &layer.ffn_norm, eps, h);
+                    s.hidden_act.set_row(r, h);
+                }
+            });
+            self.mlp(me, layer);
+        }
+        // Final norm and output head for the rows whose logits are wanted.
+        let last_post = model.layers.last().and_then(|l| l.post_ffn_norm.as_ref());
+        me.for_each_split(s.seqs.len(), 1, 4, |seqs| unsafe {
+            let h = mine.slice_mut(0..hidden);
+            for plan in &s.seqs[seqs] {
+                let Some(i) = plan.logits else { continue };
+                let r = plan.row0 + plan.n - 1;
+                let x = s.x.slice_mut(r * hidden..(r + 1) * hidden);
+                if let Some(w) = last_post {
+                    let o = s.o.slice_mut(r * hidden..(r + 1) * hidden);
+                    rms_norm_in_place(o, w, eps);
+                    x.iter_mut().zip(o.iter()).for_each(|(x, o)| *x += o);
+                }
+                rms_norm(x, &model.output_norm, eps, h);
+                s.head_act.set_row(i, h);
+            }
+        });
+        if s.head_act.rows() == 0 {
+            return;
+        }
+        let head = model.head();
+        let vocab = head.rows();
+        let softcap = model.hyper.final_logit_softcap;
+        me.for_each_split(head.groups(), 1, 4, |g| unsafe {
+            let cols = g.start * GROUP..(g.end * GROUP).min(vocab);
+            head.matmul_groups(&s.head_act, g, self.logits.0, vocab, 0, false);
+            if let Some(cap) = softcap {
+                for i in 0..s.head_act.rows() {
+                    let row = std::slice::from_raw_parts_mut(
+                        self.logits.0.add(i * vocab + cols.start),
+                        cols.len(),
+                    );
+                    // SAFETY: these columns belong to this member's groups.
+                    row.iter_mut().for_each(|l| *l = cap * (*l / cap).tanh());
+                }
+            }
+        });
+    }
+
+    /// Q, K and V for every row, as one operation over the groups of all their matrices.
+    fn qkv(&self, me: &Member<'_>, layer: &Layer) {
+        let info = &self.model.hyper.info;
+        let s = self.s;
+        let hd = info.head_dim;
+        let (q_w, kv_w) = (info.heads * hd, info.kv_heads * hd);
+        let stride = q_w + 2 * kv_w;
+        let parts: [(&Matrix, usize); 3];
+        let list: &[(&Matrix, usize)] = match &layer.qkv {
+            Qkv::Fused(w) => &[(w, 0)][..],
+            Qkv::Split { q, k, v } => {
+                parts = [(q, 0), (k, q_w), (v, q_w + kv_w)];
+                &parts[..]
+            }
+        };
+        let total: usize = list.iter().map(|(w, _)| w.groups()).sum();
+        me.for_each_split(total, 1, 4, |chunk| unsafe {
+            let mut base = 0;
+            for &(w, col) in list {
+                let (lo, hi) = (chunk.start.max(base), chunk.end.min(base + w.groups()));
+                if lo < hi {
+                    w.matmul_groups(
+                        &s.hidden_act,
+                        lo - base..hi - base,
+                        s.qkv.ptr().add(col),
+                        stride,
+                        0,
+                        false,
+                    );
+                }
+                base += w.groups();
+            }
+        });
+    }
+
+    /// Q/K norms and RoPE per (row, head); keys and values into the caches.
+    fn rope_and_cache(&self, me: &Member<'_>, li: usize, layer: &Layer) {
+        let model = self.model;
+        let info = &model.hyper.info;
+        let s = self.s;
+        let hd = info.head_dim;
+        let (heads, kv_heads) = (info.heads, info.kv_heads);
+        let stride = (heads + 2 * kv_heads) * hd;
+        let rope = &model.ropes[layer.rope];
+        let pairs = rope.pairs();
+        let rope_stride = s.cos.len() / model.ropes.len().max(1);
+        let eps = model.hyper.rms_eps;
+        let per_row = heads + kv_heads;
+        me.for_each_split(self.m * per_row, 1, 4, |items| unsafe {
+            for item in items {
+                let (r, h) = (item / per_row, item % per_row);
+                let at = layer.rope * rope_stride + r * pairs;
+                let (cos, sin) = (s.cos.slice(at..at + pairs), s.sin.slice(at..at + pairs));
+                let row = r * stride;
+                if h < heads {
+                    let q = s.qkv.slice_mut(row + h * hd..row + (h + 1) * hd);
+                    if let Some(w) = &layer.q_norm {
+                        rms_norm_in_place(q, w, eps);
+                    }
+                    rope.apply(q, cos, sin);
+                } else {
+                    let kh = h - heads;
+                    let k = s
+                        .qkv
+                        .slice_mut(row + (heads + kh) * hd..row + (heads + kh + 1) * hd);
+                    if let Some(w) = &layer.k_norm {
+                        rms_norm_in_place(k, w, eps);
+                    }
+                    rope.apply(k, cos, sin);
+                    let v = s.qkv.slice(
+                        row + (heads + kv_heads + kh) * hd..row + (heads + kv_heads + kh + 1) * hd,
+                    );
+                    let RowInfo { seq, pos } = s.rows[r];
+                    self.caches[seq].write(li, kh, pos, k, v);
+                }
+            }
+        });
+    }
+
+    /// Softmax attention of each query row against its sequence's cache, in blocks of query
+    /// rows per (sequence, head) so that a key is converted once per block.
+    fn attention(&self, me: &Member<'_>, li: usize, layer: &Layer) {
+        let model = self.model;
+        let info = &model.hyper.info;
+        let s = self.s;
+        let hd = info.head_dim;
+        let (heads, kv_heads) = (info.heads, info.kv_heads);
+        let group = heads / kv_heads;
+        let stride = (heads + 2 * kv_heads) * hd;
+        let q_w = heads * hd;
+        let scale = model.hyper.attention_scale;
+        let window = layer.sliding_window;
+        // Tasks: for each sequence, each head, each block of its rows.
+        let blocks_of = |plan: &SeqPlan| plan.n.div_ceil(QUERY_BLOCK);
+        let total: usize = s.seqs.iter().map(|p| blocks_of(p) * heads).sum();
+        let mine = &s.member[me.id()];
+        me.for_each_split(total, 1, 4, |tasks| unsafe {
+            for task in tasks {
+                // Find the task's sequence.
+                let mut t = task;
+                let mut si = 0;
+                while t >= blocks_of(&s.seqs[si]) * heads {
+                    t -= blocks_of(&s.seqs[si]) * heads;
+                    si += 1;
+                }
+                let plan = s.seqs[si];
+                let (h, b) = (t % heads, t / heads);
+                let kvh = h / group;
+                let q0 = b * QUERY_BLOCK;
+                let nq = QUERY_BLOCK.min(plan.n - q0);
+                let cache = self.caches[si];
+                // Key range over the block: the earliest any query sees to the latest.
+                let first_pos = plan.start + q0;
+                let last_pos = first_pos + nq - 1;
+                let lo_of = |pos: usize| window.map_or(0, |w| (pos + 1).saturating_sub(w));
+                let (lo, hi) = (lo_of(first_pos), last_pos);
+                let span = hi + 1 - lo;
+                let base = info.hidden;
+                let scores = mine.slice_mut(base..base + QUERY_BLOCK * span);
+                let kv_row =
+                    mine.slice_mut(base + QUERY_BLOCK * span..base + QUERY_BLOCK * span + hd);
+                // Scores.
+                for kp in lo..=hi {
+                    cache.read(li, kvh, kp, false, kv_row);
+                    for qi in 0..nq {
+                        let pos = first_pos + qi;
+                        if kp > pos || kp < lo_of(pos) {
+                            continue;
+                        }
+                        let r = plan.row0 + q0 + qi;
+                        let q = s.qkv.slice(r * stride + h * hd..r * stride + (h + 1) * hd);
+                        scores[qi * span + (kp - lo)] = dot(q, kv_row) * scale;
+                    }
+                }
+                // Softmax per query over its own keys.
+                for qi in 0..nq {
+                    let pos = first_pos + qi;
+                    let (a, z) = (lo_of(pos) - lo, pos - lo);
+                    let row = &mut scores[qi * span + a..qi * span + z + 1];
+                    let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                    let mut sum = 0f64;
+                    for v in row.iter_mut() {
+                        *v = (*v - max).exp();
+                        sum += *v as f64;
+                    }
+                    let inv = (1.0 / sum) as f32;
+                    row.iter_mut().for_each(|v| *v *= inv);
+                    let r = plan.row0 + q0 + qi;
+                    s.attn
+                        .slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd)
+                        .fill(0.0);
+                }
+                // Weighted values.
+                for kp in lo..=hi {
+                    cache.read(li, kvh, kp, true, kv_row);
+                    for qi in 0..nq {
+                        let pos = first_pos + qi;
+                        if kp > pos || kp < lo_of(pos) {
+                            continue;
+                        }
+                        let p = scores[qi * span + (kp - lo)];
+                        let r = plan.row0 + q0 + qi;
+                        let out = s.attn.slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd);
+                        for (o, &v) in out.iter_mut().zip(kv_row.iter()) {
+                            *o = p.mul_add(v, *o);
+                        }
+                    }
+                }
+            }
+        });
+    }
+
+    /// Gate and up over the same output columns, the activation, and the quantized result for
+    /// the down projection; then the down projection.
+    fn mlp(&self, me: &Member<'_>, layer: &Layer) {
+        let model = self.model;
+        let s = self.s;
+        let m = self.m;
+        let hidden = model.hyper.info.hidden;
+        let ffn = layer.ffn;
+        let align = block_align(&model.kinds.ffn) / GROUP;
+        let groups = ffn / GROUP;
+        let activation = model.hyper.activation;
+        let (gate, up, up_offset): (&Matrix, &Matrix, usize) = match &layer.gate_up {
+            GateUp::Split { gate, up } => (gate, up, 0),
+            GateUp::Fused(w) => (w, w, groups),
+        };
+        me.for_each_split(groups, align, 4, |g| unsafe {
+            gate.matmul_groups(&s.hidden_act, g.clone(), s.gate.ptr(), ffn, 0, false);
+            // The fused matrix's up rows start at row `ffn`: written from column 0 of `up`.
+            let shifted = g.start + up_offset..g.end + up_offset;
+            up.matmul_groups(
+                &s.hidden_act,
+                shifted,
+                s.up.ptr(),
+                ffn,
+                up_offset * GROUP,
+                false,
+            );
+            let cols = g.start * GROUP..g.end * GROUP;
+            for r in 0..m {
+                let gv = s.gate.slice_mut(r * ffn + cols.start..r * ffn + cols.end);
+                let uv = s.up.slice(r * ffn + cols.start..r * ffn + cols.end);
+                for (g, &u) in gv.iter_mut().zip(uv) {
+                    let a = match activation {
+                        Activation::Silu => silu(*g),
+                        Activation::GeluTanh => gelu_tanh(*g),
+                    };
+                    *g = a * u;
+                }
+                s.ffn_act.set_cols(r, cols.clone(), gv);
+            }
+        });
+        let w = &layer.ffn_down;
+        let (out, accumulate) = match layer.post_ffn_norm {
+            Some(_) => (unsafe { s.o.ptr() }, false),
+            None => (unsafe { s.x.ptr() }, true),
+        };
+        me.for_each_split(w.groups(), 1, 4, |g| unsafe {
+            w.matmul_groups(&s.ffn_act, g, out, hidden, 0, accumulate)
+        });
     }
 }

@@ -1,141 +1,329 @@
-//! Matrix × activations for GGUF's 32-value block formats (Q4_0, Q4_1, Q5_0, Q8_0), with our
-//! own SIMD kernels.
+//! Weight matrices times activations, for every GGUF weight format the engine runs, on our
+//! own kernels.
 //!
-//! candle's CPU dot products for Q4_1 and Q5_0 are scalar, and those are exactly the formats of
-//! the default model (SmolLM2 Q4_1) and of most of Gemma 3's Q4_K_M file. The K-quants keep
-//! using candle's kernels (see `models::transformer::Linear`).
+//! **Layout.** At load time each matrix is re-laid ("repacked") into groups of 16 output rows.
+//! Within a group, for each block of the format (32 values, or 256 for the K-quants), the
+//! sixteen rows' quantized values are interleaved four bytes at a time: one 64-byte vector
+//! holds the same four weights of all sixteen rows, and the block's scales are stored as
+//! vectors of sixteen. A kernel multiplies such a vector with four activation bytes broadcast
+//! to all lanes (`vpdpbusd` with AVX-512 VNNI; `vpmaddubsw` + `vpmaddwd` without), so each
+//! 32-bit lane accumulates one output row: no horizontal sums, no per-row scalar work, and the
+//! weights stream through memory in order. The idea is ggml's "repack" (`block_q4_0x8`),
+//! applied to every format. See [`layout`] for each format's tile.
 //!
-//! Method (as ggml does it): each activation row is quantized once per call to blocks of 32
-//! int8 values with an f32 scale and the scale × sum of the block; a weight block is expanded
-//! to 32 unsigned bytes `u` so that one `vpmaddubsw` multiplies them with the int8 activations:
+//! **Activations** are quantized once per matrix input (see [`Activations`]), exactly as ggml
+//! does, so the integer sums are the ones llama.cpp computes: int8 blocks of 32 with an f16
+//! scale (`Q8_0`/`Q8_1`) for the 32-value formats, int8 blocks of 256 with an f32 scale and
+//! sums per 16 (`Q8_K`) for the K-quants. Float weights (F32, F16) multiply f32 activations.
 //!
-//! - Q4_1: `w = d·u + m`,        `Σ w·x = d·dx·Σ u·q + m·(dx·Σ q)`
-//! - Q4_0: `w = d·(u − 8)`,      `Σ w·x = d·dx·(Σ u·q − 8·Σ q)`
-//! - Q5_0: `w = d·(u − 16)`,     `Σ w·x = d·dx·(Σ u·q − 16·Σ q)`
-//! - Q8_0: signed weights, multiplied with the sign trick (`|w|` × `sign(w)·q`).
+//! **Kernels** are chosen at run time ([`Isa::detect`]): AVX-512 with VNNI, AVX-512 (F, BW,
+//! VL) without it, AVX2 + FMA + F16C, or portable scalar code (also the reference the SIMD
+//! kernels are tested against). AMX is never used.
 //!
-//! Output rows are split across the thread pool; for a batch of activation rows every weight
-//! block is loaded once and used for all of them.
+//! Formats without a kernel here (Q2_K, Q3_K, the IQ formats, BF16, ...) are dequantized to
+//! f32 at load: correct, four to sixteen times the memory, slow.
 
-mod kernels;
+pub mod layout;
+mod scalar;
+#[cfg(target_arch = "x86_64")]
+mod x86;
 
+use crate::engine::threads::Buf;
+use candle_core::quantized::GgmlDType;
 use half::f16;
-use rayon::prelude::*;
+use std::ops::Range;
 
-pub const BLOCK: usize = 32;
+/// Output rows per group: one 32-bit lane of a 512-bit vector each.
+pub const GROUP: usize = 16;
 
-/// Which kernels multiply the 32-value block formats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Kernels {
-    /// Ours (this module): SIMD for Q4_0, Q4_1, Q5_0, Q8_0.
-    #[default]
-    Native,
-    /// candle's `QMatMul` for every weight: slower (scalar Q4_1/Q5_0), but bit-identical to
-    /// candle-transformers, which makes it the reference the tests compare against.
-    Candle,
-}
-
-/// The block formats this module computes with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BlockFormat {
+/// Weight formats with kernels here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Format {
+    F32,
+    F16,
     Q4_0,
     Q4_1,
     Q5_0,
+    Q5_1,
     Q8_0,
+    Q4K,
+    Q5K,
+    Q6K,
 }
 
-impl BlockFormat {
-    /// Bytes per 32-value block in GGUF.
-    pub fn block_bytes(self) -> usize {
-        match self {
-            BlockFormat::Q4_0 => 18,
-            BlockFormat::Q4_1 => 20,
-            BlockFormat::Q5_0 => 22,
-            BlockFormat::Q8_0 => 34,
-        }
-    }
+/// Which quantized form of the activations a format multiplies with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActKind {
+    F32,
+    /// Blocks of 32 (ggml's Q8_0/Q8_1).
+    Q8,
+    /// Blocks of 256 (ggml's Q8_K).
+    Q8K,
+}
 
-    pub fn from_ggml(dtype: candle_core::quantized::GgmlDType) -> Option<BlockFormat> {
-        use candle_core::quantized::GgmlDType as G;
+impl Format {
+    pub fn from_ggml(dtype: GgmlDType) -> Option<Format> {
         Some(match dtype {
-            G::Q4_0 => BlockFormat::Q4_0,
-            G::Q4_1 => BlockFormat::Q4_1,
-            G::Q5_0 => BlockFormat::Q5_0,
-            G::Q8_0 => BlockFormat::Q8_0,
+            GgmlDType::F32 => Format::F32,
+            GgmlDType::F16 => Format::F16,
+            GgmlDType::Q4_0 => Format::Q4_0,
+            GgmlDType::Q4_1 => Format::Q4_1,
+            GgmlDType::Q5_0 => Format::Q5_0,
+            GgmlDType::Q5_1 => Format::Q5_1,
+            GgmlDType::Q8_0 => Format::Q8_0,
+            GgmlDType::Q4K => Format::Q4K,
+            GgmlDType::Q5K => Format::Q5K,
+            GgmlDType::Q6K => Format::Q6K,
             _ => return None,
         })
     }
-}
 
-/// Activations quantized to int8 blocks: per block a scale `d`, `d × Σq`, and 32 values.
-#[derive(Default)]
-pub struct QuantizedRows {
-    pub(crate) rows: usize,
-    pub(crate) blocks_per_row: usize,
-    pub(crate) scale: Vec<f32>,
-    pub(crate) scaled_sum: Vec<f32>,
-    /// `Σq` per block, exact: the Q4_0/Q5_0 offsets are applied in integers, as ggml does.
-    pub(crate) sum: Vec<i32>,
-    pub(crate) values: Vec<i8>,
-}
+    /// Values per block (1 for floats).
+    pub fn block_len(self) -> usize {
+        match self {
+            Format::F32 | Format::F16 => 1,
+            Format::Q4_0 | Format::Q4_1 | Format::Q5_0 | Format::Q5_1 | Format::Q8_0 => 32,
+            Format::Q4K | Format::Q5K | Format::Q6K => 256,
+        }
+    }
 
-impl QuantizedRows {
-    /// Quantizes `rows × cols` activations (`cols` a multiple of 32).
-    pub fn quantize(&mut self, x: &[f32], rows: usize, cols: usize) {
-        let nb = cols / BLOCK;
-        self.rows = rows;
-        self.blocks_per_row = nb;
-        self.scale.resize(rows * nb, 0.0);
-        self.scaled_sum.resize(rows * nb, 0.0);
-        self.sum.resize(rows * nb, 0);
-        self.values.resize(rows * cols, 0);
-        for (b, chunk) in x.chunks_exact(BLOCK).enumerate() {
-            let amax = chunk.iter().fold(0f32, |m, v| m.max(v.abs()));
-            let d = amax / 127.0;
-            let inv = if d > 0.0 { 1.0 / d } else { 0.0 };
-            let mut sum = 0i32;
-            let out = &mut self.values[b * BLOCK..(b + 1) * BLOCK];
-            for (o, &v) in out.iter_mut().zip(chunk) {
-                let q = (v * inv).round() as i32;
-                *o = q as i8;
-                sum += q;
-            }
-            // Rounded to f16 exactly as candle's block_q8_0/q8_1 store them (candle forms the
-            // sum term in f16 arithmetic, `f16(Σq)·f16(d)`; ggml rounds `d·Σq` once), so the
-            // logits match candle's kernels and differ from llama.cpp's only by that rounding.
-            let d16 = f16::from_f32(d);
-            self.scale[b] = d16.to_f32();
-            self.scaled_sum[b] = (f16::from_f32(sum as f32) * d16).to_f32();
-            self.sum[b] = sum;
+    /// Bytes of one block in GGUF.
+    pub fn gguf_block_bytes(self) -> usize {
+        match self {
+            Format::F32 => 4,
+            Format::F16 => 2,
+            Format::Q4_0 => 18,
+            Format::Q4_1 => 20,
+            Format::Q5_0 => 22,
+            Format::Q5_1 => 24,
+            Format::Q8_0 => 34,
+            Format::Q4K => 144,
+            Format::Q5K => 176,
+            Format::Q6K => 210,
+        }
+    }
+
+    pub fn act_kind(self) -> ActKind {
+        match self {
+            Format::F32 | Format::F16 => ActKind::F32,
+            Format::Q4K | Format::Q5K | Format::Q6K => ActKind::Q8K,
+            _ => ActKind::Q8,
         }
     }
 }
 
-/// A weight matrix of `rows` output features × `cols` inputs in one block format.
-pub struct BlockMatrix {
-    format: BlockFormat,
-    rows: usize,
-    cols: usize,
-    data: Vec<u8>,
+/// The instruction sets kernels can be built for, best first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Isa {
+    Scalar,
+    Avx2,
+    Avx512,
+    Avx512Vnni,
 }
 
-impl BlockMatrix {
-    /// Wraps GGUF block data; `None` if the shape does not fit the format.
-    pub fn new(
-        format: BlockFormat,
+impl Isa {
+    /// The best instruction set this CPU has (checked once).
+    pub fn detect() -> Isa {
+        static BEST: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+        *BEST.get_or_init(|| {
+            let all = Isa::available();
+            let best = *all.last().expect("scalar is always available");
+            match std::env::var("RETASK_ISA").ok().as_deref() {
+                // For benchmarks and tests of the fallbacks: never above what the CPU has.
+                Some("scalar") => Isa::Scalar,
+                Some("avx2") if all.contains(&Isa::Avx2) => Isa::Avx2,
+                Some("avx512") if all.contains(&Isa::Avx512) => Isa::Avx512,
+                _ => best,
+            }
+        })
+    }
+
+    /// Every instruction set this CPU can run, in order.
+    pub fn available() -> Vec<Isa> {
+        let mut out = vec![Isa::Scalar];
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if has!("avx2") && has!("fma") && has!("f16c") {
+                out.push(Isa::Avx2);
+                if has!("avx512f") && has!("avx512bw") && has!("avx512vl") {
+                    out.push(Isa::Avx512);
+                    if has!("avx512vnni") {
+                        out.push(Isa::Avx512Vnni);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Scalar => "scalar",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
+            Isa::Avx512Vnni => "avx512-vnni",
+        }
+    }
+}
+
+/// 64 bytes, aligned to 64.
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct Line([u8; 64]);
+
+/// A 64-byte aligned byte buffer (so the repacked weight vectors are aligned).
+struct AlignedBytes {
+    lines: Vec<Line>,
+    len: usize,
+}
+
+impl AlignedBytes {
+    fn zeroed(len: usize) -> AlignedBytes {
+        AlignedBytes {
+            lines: vec![Line([0; 64]); len.div_ceil(64)],
+            len,
+        }
+    }
+
+    fn as_slice(&self) -> &[u8] {
+        // SAFETY: the lines are `len.div_ceil(64) * 64 >= len` contiguous bytes.
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr() as *const u8, self.len) }
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [u8] {
+        // SAFETY: as above, exclusively borrowed.
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr() as *mut u8, self.len) }
+    }
+}
+
+/// A weight matrix (`rows` outputs × `cols` inputs) in the repacked layout, with its kernel.
+pub struct Matrix {
+    format: Format,
+    rows: usize,
+    cols: usize,
+    groups: usize,
+    /// Bytes of one group (all its blocks), a multiple of 64.
+    group_bytes: usize,
+    /// Bytes of a group's scale section (the quantized values follow), a multiple of 64.
+    meta_bytes: usize,
+    data: AlignedBytes,
+    bias: Option<Vec<f32>>,
+    kernel: GroupKernel,
+}
+
+/// `(group data, meta bytes, activations, first activation row) -> [row][lane]` for one
+/// 16-row group and 1 or 4 activation rows.
+pub(crate) type Kernel1 = unsafe fn(&[u8], usize, &Activations, usize) -> [[f32; GROUP]; 1];
+pub(crate) type Kernel4 = unsafe fn(&[u8], usize, &Activations, usize) -> [[f32; GROUP]; 4];
+
+#[derive(Clone, Copy)]
+pub(crate) struct GroupKernel {
+    pub one: Kernel1,
+    pub four: Kernel4,
+}
+
+/// Why a tensor cannot become a [`Matrix`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MatrixError {
+    #[error("has {cols} columns, not a multiple of the {format:?} block size {block}")]
+    Width {
+        format: Format,
+        cols: usize,
+        block: usize,
+    },
+    #[error("holds {got} bytes, but {rows} x {cols} {format:?} needs {want}")]
+    Size {
+        format: Format,
         rows: usize,
         cols: usize,
-        data: Vec<u8>,
-    ) -> Option<BlockMatrix> {
-        if !cols.is_multiple_of(BLOCK) || data.len() != rows * cols / BLOCK * format.block_bytes() {
-            return None;
+        got: usize,
+        want: usize,
+    },
+    #[error("has a bias of {got} values for {rows} rows")]
+    Bias { rows: usize, got: usize },
+}
+
+impl Matrix {
+    /// Repacks GGUF data of `format` (`rows` × `cols`, row-major blocks) for `isa`.
+    pub fn new(
+        format: Format,
+        rows: usize,
+        cols: usize,
+        gguf: &[u8],
+        isa: Isa,
+    ) -> Result<Matrix, MatrixError> {
+        let block = format.block_len();
+        if cols == 0 || !cols.is_multiple_of(block) {
+            return Err(MatrixError::Width {
+                format,
+                cols,
+                block,
+            });
         }
-        Some(BlockMatrix {
+        let want = rows
+            .checked_mul(cols / block)
+            .and_then(|n| n.checked_mul(format.gguf_block_bytes()))
+            .unwrap_or(usize::MAX);
+        if gguf.len() != want {
+            return Err(MatrixError::Size {
+                format,
+                rows,
+                cols,
+                got: gguf.len(),
+                want,
+            });
+        }
+        let (meta_bytes, group_bytes) = layout::group_bytes(format, cols);
+        let groups = rows.div_ceil(GROUP);
+        let mut data = AlignedBytes::zeroed(groups * group_bytes);
+        layout::repack(
             format,
             rows,
             cols,
+            gguf,
+            data.as_mut_slice(),
+            meta_bytes,
+            group_bytes,
+        );
+        Ok(Matrix {
+            format,
+            rows,
+            cols,
+            groups,
+            group_bytes,
+            meta_bytes,
             data,
+            bias: None,
+            kernel: kernel_for(format, isa),
         })
+    }
+
+    /// An f32 matrix from row-major values.
+    pub fn from_f32(
+        rows: usize,
+        cols: usize,
+        values: &[f32],
+        isa: Isa,
+    ) -> Result<Matrix, MatrixError> {
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        Matrix::new(Format::F32, rows, cols, &bytes, isa)
+    }
+
+    /// Adds `bias` to every output row.
+    pub fn with_bias(mut self, bias: Vec<f32>) -> Result<Matrix, MatrixError> {
+        if bias.len() != self.rows {
+            return Err(MatrixError::Bias {
+                rows: self.rows,
+                got: bias.len(),
+            });
+        }
+        self.bias = Some(bias);
+        Ok(self)
+    }
+
+    pub fn format(&self) -> Format {
+        self.format
     }
 
     pub fn rows(&self) -> usize {
@@ -146,191 +334,299 @@ impl BlockMatrix {
         self.cols
     }
 
-    fn row_bytes(&self) -> usize {
-        self.cols / BLOCK * self.format.block_bytes()
+    /// Number of 16-row groups (the unit of work for [`Self::matmul_groups`]).
+    pub fn groups(&self) -> usize {
+        self.groups
     }
 
-    /// `out[r][j] = Σ_k x[r][k] · W[j][k]` for all activation rows `r` (already quantized).
-    /// `out` is `x.rows × self.rows`, row-major.
-    pub fn matmul(&self, x: &QuantizedRows, out: &mut [f32]) {
-        assert_eq!(x.blocks_per_row * BLOCK, self.cols, "activation width");
-        assert_eq!(out.len(), x.rows * self.rows, "output size");
+    pub fn act_kind(&self) -> ActKind {
+        self.format.act_kind()
+    }
+
+    /// Bytes a full product streams from memory.
+    pub fn bytes(&self) -> usize {
+        self.data.len
+    }
+
+    fn group(&self, g: usize) -> &[u8] {
+        &self.data.as_slice()[g * self.group_bytes..(g + 1) * self.group_bytes]
+    }
+
+    /// Row `j` as f32 values (the embedding lookup of a tied output head, tests).
+    pub fn dequantize_row(&self, j: usize, out: &mut [f32]) {
+        assert!(
+            j < self.rows && out.len() == self.cols,
+            "row {j} of {} x {}",
+            self.rows,
+            self.cols
+        );
+        layout::dequantize_row(
+            self.format,
+            self.group(j / GROUP),
+            self.meta_bytes,
+            j % GROUP,
+            self.cols,
+            out,
+        );
+    }
+
+    /// For the groups in `groups` and every activation row `r`, writes (or, with
+    /// `accumulate`, adds) `Σ_k x[r][k] · W[j][k]` (+ bias) to `out[r * stride + j - first]`
+    /// (`first`: the matrix row written to column 0, for a matrix that holds two outputs).
+    ///
+    /// # Safety
+    /// `out` must be valid for writes at every `r * stride + j - first` with `r < x.rows()`
+    /// and `j` a row of these groups (`first <= j < self.rows()`), and no other thread may
+    /// access those elements during the call. `x` must hold this matrix's activation kind for
+    /// `cols` columns.
+    pub unsafe fn matmul_groups(
+        &self,
+        x: &Activations,
+        groups: Range<usize>,
+        out: *mut f32,
+        stride: usize,
+        first: usize,
+        accumulate: bool,
+    ) {
+        assert!(
+            x.cols == self.cols,
+            "activation width {} for a matrix of {} columns",
+            x.cols,
+            self.cols
+        );
+        assert!(
+            x.has(self.act_kind()),
+            "activations lack {:?}",
+            self.act_kind()
+        );
+        assert!(groups.end <= self.groups);
         let m = x.rows;
-        let n = self.rows;
-        let rb = self.row_bytes();
-        // Enough rows per task to amortise scheduling; at least one task per thread.
-        let threads = rayon::current_num_threads().max(1);
-        let chunk = (n / (threads * 4)).clamp(8, 256);
-        let out_ptr = SyncPtr(out.as_mut_ptr());
-        let kernel = kernels::select(self.format);
-        let task = |c: usize| {
-            let start = c * chunk;
-            let end = (start + chunk).min(n);
-            let out_ptr = &out_ptr;
-            for j in start..end {
-                let w = &self.data[j * rb..(j + 1) * rb];
-                // SAFETY (the writes): every (r, j) is written by exactly one task.
-                let mut r = 0;
-                while r + 4 <= m {
-                    let v = (kernel.four)(w, x, r);
-                    for (i, v) in v.into_iter().enumerate() {
-                        unsafe { *out_ptr.0.add((r + i) * n + j) = v };
+        for g in groups {
+            let data = self.group(g);
+            let base = g * GROUP;
+            let lanes = GROUP.min(self.rows - base);
+            assert!(
+                base >= first,
+                "group {g} lies before the first output row {first}"
+            );
+            let store = |r: usize, vals: &[f32; GROUP]| {
+                let row = out.add(r * stride + base - first);
+                for (i, &v) in vals.iter().enumerate().take(lanes) {
+                    let v = match &self.bias {
+                        Some(b) => v + b[base + i],
+                        None => v,
+                    };
+                    let p = row.add(i);
+                    if accumulate {
+                        *p += v;
+                    } else {
+                        *p = v;
                     }
-                    r += 4;
                 }
-                for r in r..m {
-                    let v = (kernel.one)(w, x, r);
-                    unsafe { *out_ptr.0.add(r * n + j) = v };
+            };
+            let mut r = 0;
+            while r + 4 <= m {
+                let v = (self.kernel.four)(data, self.meta_bytes, x, r);
+                for (i, v) in v.iter().enumerate() {
+                    store(r + i, v);
                 }
+                r += 4;
             }
-        };
-        let tasks = n.div_ceil(chunk);
-        if threads == 1 {
-            (0..tasks).for_each(task);
-        } else {
-            (0..tasks).into_par_iter().for_each(task);
+            while r < m {
+                let v = (self.kernel.one)(data, self.meta_bytes, x, r);
+                store(r, &v[0]);
+                r += 1;
+            }
         }
     }
 
-    /// Dequantizes row `j` (for tests and reference checks).
-    pub fn dequantize_row(&self, j: usize) -> Vec<f32> {
-        let rb = self.row_bytes();
-        let w = &self.data[j * rb..(j + 1) * rb];
-        let bb = self.format.block_bytes();
-        let mut out = Vec::with_capacity(self.cols);
-        for block in w.chunks_exact(bb) {
-            let d = f16::from_le_bytes([block[0], block[1]]).to_f32();
-            match self.format {
-                BlockFormat::Q4_0 | BlockFormat::Q4_1 | BlockFormat::Q5_0 => {
-                    let (offset, qs, qh) = match self.format {
-                        BlockFormat::Q4_0 => (-8.0 * d, &block[2..18], 0u32),
-                        BlockFormat::Q4_1 => (
-                            f16::from_le_bytes([block[2], block[3]]).to_f32(),
-                            &block[4..20],
-                            0u32,
-                        ),
-                        _ => (
-                            -16.0 * d,
-                            &block[6..22],
-                            u32::from_le_bytes([block[2], block[3], block[4], block[5]]),
-                        ),
-                    };
-                    for half in 0..2 {
-                        for (i, &q) in qs.iter().enumerate() {
-                            let nib = if half == 0 { q & 0x0F } else { q >> 4 };
-                            let hi = ((qh >> (half * 16 + i)) & 1) as u8;
-                            out.push(d * (nib | (hi << 4)) as f32 + offset);
-                        }
-                    }
-                }
-                BlockFormat::Q8_0 => out.extend(block[2..34].iter().map(|&q| d * (q as i8) as f32)),
-            }
-        }
-        out
+    /// `out = x · Wᵀ` (`x.rows()` × `self.rows()`, row-major) on the calling thread.
+    pub fn matmul(&self, x: &Activations, out: &mut [f32]) {
+        assert_eq!(out.len(), x.rows * self.rows, "output size");
+        // SAFETY: `out` covers every element written and is exclusively borrowed.
+        unsafe { self.matmul_groups(x, 0..self.groups, out.as_mut_ptr(), self.rows, 0, false) }
     }
 }
 
-struct SyncPtr(*mut f32);
-// SAFETY: tasks write disjoint elements (see `matmul`).
-unsafe impl Sync for SyncPtr {}
-unsafe impl Send for SyncPtr {}
+fn kernel_for(format: Format, isa: Isa) -> GroupKernel {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(k) = x86::kernel(format, isa) {
+        return k;
+    }
+    let _ = isa;
+    scalar::kernel(format)
+}
+
+/// One matrix input in the forms the kernels need: f32 values, and/or int8 blocks of 32
+/// (ggml's `Q8_0` scale, plus `Σq` and the `Q8_1` sum term), and/or int8 blocks of 256
+/// (ggml's `Q8_K`: f32 scale, sums per 16).
+///
+/// Rows are written by [`Self::set_row`] through a shared reference, so the members of a
+/// thread team can quantize different rows of one input at once (each row by one member).
+#[derive(Default)]
+pub struct Activations {
+    rows: usize,
+    cols: usize,
+    want_f32: bool,
+    want_q8: bool,
+    want_q8k: bool,
+    pub(crate) f32s: Buf<f32>,
+    pub(crate) q8: Buf<i8>,
+    pub(crate) q8_d: Buf<f32>,
+    /// `f16(d · Σq)` as llama.cpp's block_q8_1 stores it.
+    pub(crate) q8_s: Buf<f32>,
+    /// `Σq`, exact.
+    pub(crate) q8_sum: Buf<i32>,
+    pub(crate) k8: Buf<i8>,
+    pub(crate) k8_d: Buf<f32>,
+    /// Sums of 16 values.
+    pub(crate) k8_sum16: Buf<i32>,
+    /// Sums of 32 values.
+    pub(crate) k8_sum32: Buf<i32>,
+}
+
+impl Activations {
+    /// Makes room for `rows` × `cols` in the given forms (contents undefined until set).
+    pub fn resize(&mut self, rows: usize, cols: usize, kinds: &[ActKind]) {
+        self.rows = rows;
+        self.cols = cols;
+        self.want_f32 = kinds.contains(&ActKind::F32);
+        self.want_q8 = kinds.contains(&ActKind::Q8) && cols.is_multiple_of(32);
+        self.want_q8k = kinds.contains(&ActKind::Q8K) && cols.is_multiple_of(256);
+        let n = rows * cols;
+        if self.want_f32 {
+            self.f32s.resize(n);
+        }
+        if self.want_q8 {
+            self.q8.resize(n);
+            self.q8_d.resize(n / 32);
+            self.q8_s.resize(n / 32);
+            self.q8_sum.resize(n / 32);
+        }
+        if self.want_q8k {
+            self.k8.resize(n);
+            self.k8_d.resize(n / 256);
+            self.k8_sum16.resize(n / 16);
+            self.k8_sum32.resize(n / 32);
+        }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub fn has(&self, kind: ActKind) -> bool {
+        match kind {
+            ActKind::F32 => self.want_f32,
+            ActKind::Q8 => self.want_q8,
+            ActKind::Q8K => self.want_q8k,
+        }
+    }
+
+    /// Resizes for `rows` × `cols` and fills every row (single-threaded convenience).
+    pub fn set(&mut self, x: &[f32], rows: usize, cols: usize, kinds: &[ActKind]) {
+        assert_eq!(x.len(), rows * cols);
+        self.resize(rows, cols, kinds);
+        for r in 0..rows {
+            // SAFETY: exclusive borrow; each row once.
+            unsafe { self.set_row(r, &x[r * cols..(r + 1) * cols]) };
+        }
+    }
+
+    /// Quantizes row `r` from `x` (`cols` values).
+    ///
+    /// # Safety
+    /// No other thread may write or read row `r` of these activations during the call.
+    pub unsafe fn set_row(&self, r: usize, x: &[f32]) {
+        self.set_cols(r, 0..self.cols, x);
+    }
+
+    /// Quantizes columns `cols` of row `r` from `x` (`cols.len()` values). The range must
+    /// consist of whole blocks of every form held (32 values for Q8, 256 for Q8K), so that
+    /// team members can fill different blocks of one row.
+    ///
+    /// # Safety
+    /// No other thread may write or read these columns of row `r` during the call.
+    pub unsafe fn set_cols(&self, r: usize, cols: Range<usize>, x: &[f32]) {
+        let width = self.cols;
+        assert!(r < self.rows && cols.end <= width && x.len() == cols.len());
+        let at = r * width + cols.start;
+        if self.want_f32 {
+            self.f32s.slice_mut(at..at + x.len()).copy_from_slice(x);
+        }
+        if self.want_q8 {
+            assert!(
+                cols.start.is_multiple_of(32) && cols.len().is_multiple_of(32),
+                "Q8 blocks of {cols:?}"
+            );
+            let q = self.q8.slice_mut(at..at + x.len());
+            let b0 = at / 32;
+            let nb = x.len() / 32;
+            let d = self.q8_d.slice_mut(b0..b0 + nb);
+            let s = self.q8_s.slice_mut(b0..b0 + nb);
+            let sum = self.q8_sum.slice_mut(b0..b0 + nb);
+            for b in 0..nb {
+                let xs = &x[b * 32..(b + 1) * 32];
+                // ggml's quantize_row_q8_1: d = amax / 127 (stored as f16), q = round(x / d).
+                let amax = xs.iter().fold(0f32, |m, v| m.max(v.abs()));
+                let dv = amax / 127.0;
+                let id = if dv != 0.0 { 1.0 / dv } else { 0.0 };
+                let mut total = 0i32;
+                for (o, &v) in q[b * 32..(b + 1) * 32].iter_mut().zip(xs) {
+                    let qi = (v * id).round() as i32;
+                    *o = qi as i8;
+                    total += qi;
+                }
+                d[b] = f16::from_f32(dv).to_f32();
+                s[b] = f16::from_f32(dv * total as f32).to_f32();
+                sum[b] = total;
+            }
+        }
+        if self.want_q8k {
+            assert!(
+                cols.start.is_multiple_of(256) && cols.len().is_multiple_of(256),
+                "Q8K blocks of {cols:?}"
+            );
+            let q = self.k8.slice_mut(at..at + x.len());
+            let (b0, nb) = (at / 256, x.len() / 256);
+            let d = self.k8_d.slice_mut(b0..b0 + nb);
+            let s16 = self.k8_sum16.slice_mut(at / 16..at / 16 + x.len() / 16);
+            let s32 = self.k8_sum32.slice_mut(at / 32..at / 32 + x.len() / 32);
+            for b in 0..nb {
+                let xs = &x[b * 256..(b + 1) * 256];
+                // ggml's quantize_row_q8_K: the value of largest magnitude maps to -127.
+                let (mut amax, mut max) = (0f32, 0f32);
+                for &v in xs {
+                    if v.abs() > amax {
+                        amax = v.abs();
+                        max = v;
+                    }
+                }
+                let qs = &mut q[b * 256..(b + 1) * 256];
+                if amax == 0.0 {
+                    d[b] = 0.0;
+                    qs.fill(0);
+                } else {
+                    let iscale = -127.0 / max;
+                    for (o, &v) in qs.iter_mut().zip(xs) {
+                        *o = ((iscale * v).round_ties_even() as i32).min(127) as i8;
+                    }
+                    d[b] = 1.0 / iscale;
+                }
+                for j in 0..16 {
+                    s16[b * 16 + j] = qs[j * 16..(j + 1) * 16].iter().map(|&v| v as i32).sum();
+                }
+                for j in 0..8 {
+                    s32[b * 8 + j] = s16[b * 16 + 2 * j] + s16[b * 16 + 2 * j + 1];
+                }
+            }
+        }
+    }
+}
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use candle_core::quantized::{GgmlDType, QTensor};
-    use candle_core::{Device, Tensor};
-
-    fn check(dtype: GgmlDType, format: BlockFormat) {
-        let (n, k, m) = (40, 96, 3);
-        let w: Vec<f32> = (0..n * k)
-            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 31.0)
-            .collect();
-        let x: Vec<f32> = (0..m * k)
-            .map(|i| ((i * 53 % 97) as f32 - 48.0) / 17.0)
-            .collect();
-        let wt = Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap();
-        let q = QTensor::quantize(&wt, dtype).unwrap();
-        let matrix = BlockMatrix::new(format, n, k, q.data().unwrap().to_vec()).unwrap();
-        let mut xq = QuantizedRows::default();
-        xq.quantize(&x, m, k);
-        let mut out = vec![0f32; m * n];
-        matrix.matmul(&xq, &mut out);
-        // Reference: dequantized weights against the exact activations.
-        let deq = q
-            .dequantize(&Device::Cpu)
-            .unwrap()
-            .to_vec2::<f32>()
-            .unwrap();
-        for r in 0..m {
-            for j in 0..n {
-                assert_eq!(
-                    matrix.dequantize_row(j),
-                    deq[j],
-                    "{format:?} dequantization of row {j}"
-                );
-                // Against the quantized activations the kernels are exact up to float rounding.
-                let exact: f32 = (0..k)
-                    .map(|c| {
-                        deq[j][c]
-                            * xq.values[r * k + c] as f32
-                            * xq.scale[r * k / BLOCK + c / BLOCK]
-                    })
-                    .sum();
-                let got = out[r * n + j];
-                // Q4_1's offset uses `dx·Σq` stored as f16 (as block_q8_1 does): up to ~0.5% per row.
-                let rel = if format == BlockFormat::Q4_1 {
-                    1e-2
-                } else {
-                    1e-4
-                };
-                let tol = rel * exact.abs().max(1.0);
-                assert!(
-                    (got - exact).abs() <= tol,
-                    "{format:?} ({r},{j}): {got} vs {exact}"
-                );
-            }
-        }
-    }
-
-    #[test]
-    fn kernels_match_dequantized_reference() {
-        check(GgmlDType::Q4_0, BlockFormat::Q4_0);
-        check(GgmlDType::Q4_1, BlockFormat::Q4_1);
-        check(GgmlDType::Q5_0, BlockFormat::Q5_0);
-        check(GgmlDType::Q8_0, BlockFormat::Q8_0);
-    }
-
-    #[test]
-    fn simd_and_scalar_kernels_agree() {
-        for (dtype, format) in [
-            (GgmlDType::Q4_0, BlockFormat::Q4_0),
-            (GgmlDType::Q4_1, BlockFormat::Q4_1),
-            (GgmlDType::Q5_0, BlockFormat::Q5_0),
-            (GgmlDType::Q8_0, BlockFormat::Q8_0),
-        ] {
-            let (n, k) = (8, 256);
-            let w: Vec<f32> = (0..n * k)
-                .map(|i| ((i * 29 % 89) as f32 - 44.0) / 13.0)
-                .collect();
-            let x: Vec<f32> = (0..k)
-                .map(|i| ((i * 71 % 83) as f32 - 41.0) / 7.0)
-                .collect();
-            let q = QTensor::quantize(&Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap(), dtype)
-                .unwrap();
-            let data = q.data().unwrap().to_vec();
-            let mut xq = QuantizedRows::default();
-            xq.quantize(&x, 1, k);
-            let rb = k / BLOCK * format.block_bytes();
-            for j in 0..n {
-                let row = &data[j * rb..(j + 1) * rb];
-                let fast = (kernels::select(format).one)(row, &xq, 0);
-                let slow = kernels::scalar(format, row, &xq, 0);
-                assert!(
-                    (fast - slow).abs() <= 1e-3 * slow.abs().max(1.0),
-                    "{format:?}: {fast} vs {slow}"
-                );
-            }
-        }
-    }
-}
+mod tests;
