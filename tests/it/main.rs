@@ -5,6 +5,7 @@
 
 mod support;
 
+mod architecture;
 mod data_build;
 mod data_files;
 mod data_malformed;
@@ -16,8 +17,11 @@ mod engine_models;
 mod engine_reference;
 mod index_vector;
 mod json_constrained;
+mod remote_llama_server;
 mod retrieval_databases;
 mod retrieval_documents;
+mod serve_http;
+mod serve_openai;
 mod store_cli;
 mod store_hub;
 mod store_local;
