@@ -1,6 +1,7 @@
 //! `retask serve`: an OpenAI-compatible HTTP server over a local model and embedder.
 
-use super::common::{default_threads, load_llm, open_store, ModelArgs};
+use super::common::ModelArgs;
+use retask::backend::{default_threads, load_llm, open_store};
 use anyhow::Context;
 use retask::engine::embed::BertEmbedder;
 use retask::serve::{AppState, Limits};
@@ -50,19 +51,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let llm = if args.no_model {
         None
     } else {
-        Some(load_llm(&args.model)?)
+        Some(load_llm(&args.model.spec())?)
     };
     let embedder = if args.no_embedder {
         None
     } else {
-        let store = open_store(args.model.home.as_ref())?;
+        let store = open_store(args.model.store.home.as_deref())?;
         let model = store
             .ensure(&args.embedder)
             .with_context(|| format!("cannot get embedder `{}`", args.embedder))?;
         if model.kind != ModelKind::Embedder {
             anyhow::bail!("`{}` is a language model, not an embedder", args.embedder);
         }
-        let threads = args.model.threads.unwrap_or_else(default_threads);
+        let threads = args.model.threads.threads.unwrap_or_else(default_threads);
         Some(
             BertEmbedder::load(&model.path, threads)
                 .with_context(|| format!("cannot load embedder `{}`", model.id))?

@@ -306,6 +306,8 @@ pub fn finish_reason(stop: StopReason) -> &'static str {
     match stop {
         StopReason::MaxTokens | StopReason::ContextFull => "length",
         StopReason::EndOfTurn | StopReason::StopString | StopReason::ConstraintComplete => "stop",
+        // Only a request whose client went away is cancelled; nobody reads this reply.
+        StopReason::Cancelled => "stop",
     }
 }
 
