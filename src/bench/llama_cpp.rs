@@ -87,9 +87,88 @@ pub fn parse_llama_bench_json(stdout: &[u8]) -> Result<LlamaBenchFigures, LlamaC
     })
 }
 
+/// llama-batched-bench's figures for one batch size (`pl`).
+#[derive(Debug, Clone, Copy)]
+pub struct LlamaBatchedFigures {
+    pub batch: usize,
+    pub prompt_tps: f64,
+    pub decode_tps: f64,
+}
+
+/// Runs `bin` (llama-batched-bench) with `-npp prompt_tokens -ntg gen_tokens -npl B,...` and
+/// a context that holds every sequence (not shared prompts: each sequence has its own).
+pub fn run_llama_batched_bench(
+    bin: &Path,
+    model: &Path,
+    threads: usize,
+    config: &BenchConfig,
+) -> Result<Vec<LlamaBatchedFigures>, LlamaCppError> {
+    let most = config.batch_sizes.iter().copied().max().unwrap_or(1);
+    let ctx = most * (config.prompt_tokens + config.gen_tokens) + 16;
+    let npl: Vec<String> = config.batch_sizes.iter().map(|b| b.to_string()).collect();
+    let out = Command::new(bin)
+        .arg("-m")
+        .arg(model)
+        .args(["-t", &threads.to_string(), "-tb", &threads.to_string()])
+        .args(["-c", &ctx.to_string()])
+        .args(["-npp", &config.prompt_tokens.to_string()])
+        .args(["-ntg", &config.gen_tokens.to_string()])
+        .args(["-npl", &npl.join(",")])
+        .args(["--output-format", "jsonl"])
+        .output()
+        .map_err(|cause| LlamaCppError::Spawn {
+            bin: bin.to_path_buf(),
+            cause,
+        })?;
+    if !out.status.success() {
+        return Err(LlamaCppError::Failed {
+            bin: bin.to_path_buf(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        });
+    }
+    let mut text = String::from_utf8_lossy(&out.stdout).into_owned();
+    text.push('\n');
+    text.push_str(&String::from_utf8_lossy(&out.stderr));
+    parse_llama_batched_bench_jsonl(&text)
+}
+
+/// Reads the `{"pl": .., "speed_pp": .., "speed_tg": ..}` lines of llama-batched-bench's
+/// `--output-format jsonl` (other lines are its log).
+pub fn parse_llama_batched_bench_jsonl(
+    text: &str,
+) -> Result<Vec<LlamaBatchedFigures>, LlamaCppError> {
+    let rows: Vec<LlamaBatchedFigures> = text
+        .lines()
+        .filter(|l| l.trim_start().starts_with('{'))
+        .filter_map(|l| serde_json::from_str::<Value>(l.trim()).ok())
+        .filter_map(|v| {
+            Some(LlamaBatchedFigures {
+                batch: v["pl"].as_u64()? as usize,
+                prompt_tps: v["speed_pp"].as_f64()?,
+                decode_tps: v["speed_tg"].as_f64()?,
+            })
+        })
+        .collect();
+    if rows.is_empty() {
+        return Err(LlamaCppError::Output(
+            "llama-batched-bench printed no result line with pl, speed_pp and speed_tg".into(),
+        ));
+    }
+    Ok(rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reads_batched_bench_result_lines_among_its_log() {
+        let text = "main: n_kv_max = 3440\n{\"n_kv_max\": 3440, \"pp\": 300, \"tg\": 128, \"pl\": 4, \"n_kv\": 1712, \"t_pp\": 5.0, \"speed_pp\": 240.0, \"t_tg\": 5.12, \"speed_tg\": 100.0, \"t\": 10.1, \"speed\": 169.5}\n";
+        let rows = parse_llama_batched_bench_jsonl(text).unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!((rows[0].batch, rows[0].decode_tps), (4, 100.0));
+        assert!(parse_llama_batched_bench_jsonl("no results").is_err());
+    }
 
     #[test]
     fn reads_the_prompt_and_generation_tests() {

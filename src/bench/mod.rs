@@ -14,7 +14,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-pub use llama_cpp::LlamaBenchFigures;
+pub use llama_cpp::{LlamaBatchedFigures, LlamaBenchFigures};
 
 /// What `retask bench` measures.
 #[derive(Debug, Clone)]
@@ -28,6 +28,8 @@ pub struct BenchPlan {
     pub home: Option<PathBuf>,
     /// A `llama-bench` binary to measure beside each row.
     pub llama_bench: Option<PathBuf>,
+    /// A `llama-batched-bench` binary to measure beside the batched figures.
+    pub llama_batched_bench: Option<PathBuf>,
 }
 
 /// One measured model × thread count.
@@ -35,6 +37,8 @@ pub struct BenchPlan {
 pub struct BenchRow {
     pub result: BenchResult,
     pub llama_cpp: Option<LlamaBenchFigures>,
+    /// llama-batched-bench at the same batch sizes (empty when it did not run).
+    pub llama_cpp_batched: Vec<LlamaBatchedFigures>,
 }
 
 /// Why a benchmark could not run.
@@ -100,7 +104,20 @@ pub fn run_plan(
                 }
                 None => None,
             };
-            rows.push(BenchRow { result, llama_cpp });
+            let llama_cpp_batched = match &plan.llama_batched_bench {
+                Some(bin) if !plan.config.batch_sizes.is_empty() => {
+                    progress(&format!(
+                        "llama-batched-bench on {model} at {threads} thread(s)"
+                    ));
+                    llama_cpp::run_llama_batched_bench(bin, &resolved.path, threads, &plan.config)?
+                }
+                _ => Vec::new(),
+            };
+            rows.push(BenchRow {
+                result,
+                llama_cpp,
+                llama_cpp_batched,
+            });
         }
     }
     Ok(rows)
@@ -126,6 +143,10 @@ fn run_child(
         .stderr(Stdio::piped());
     if config.json_schema.is_some() {
         cmd.args(["--json-schema", "-"]);
+    }
+    if !config.batch_sizes.is_empty() {
+        let sizes: Vec<String> = config.batch_sizes.iter().map(|b| b.to_string()).collect();
+        cmd.args(["--batch", &sizes.join(",")]);
     }
     if let Some(home) = &plan.home {
         cmd.arg("--home").arg(home);
@@ -182,6 +203,68 @@ pub fn json_row(row: &BenchRow) -> Value {
         value["llama_cpp_decode_tps"] = json!(x.decode_tps.mean);
     }
     value
+}
+
+/// One JSON object per batch size of a row (`retask bench --batch ... --json`), like
+/// llama-batched-bench's jsonl: aggregate prompt and decode tokens/s over the batch.
+pub fn json_batch_rows(row: &BenchRow) -> Vec<Value> {
+    let r = &row.result;
+    r.batched
+        .iter()
+        .map(|b| {
+            let mut value = json!({
+                "model": r.model,
+                "threads": r.threads,
+                "batch": b.batch,
+                "prompt_tokens": r.prompt_tokens,
+                "gen_tokens": r.gen_tokens,
+                "prompt_tps": b.prompt_tps.mean,
+                "decode_tps": b.decode_tps.mean,
+                "decode_tps_sd": b.decode_tps.sd,
+            });
+            if let Some(x) = row.llama_cpp_batched.iter().find(|x| x.batch == b.batch) {
+                value["llama_cpp_prompt_tps"] = json!(x.prompt_tps);
+                value["llama_cpp_decode_tps"] = json!(x.decode_tps);
+            }
+            value
+        })
+        .collect()
+}
+
+/// The batched figures as a table (empty when no batch sizes were measured).
+pub fn batch_table(rows: &[BenchRow]) -> String {
+    let mut out = String::new();
+    if rows.iter().all(|r| r.result.batched.is_empty()) {
+        return out;
+    }
+    out += &format!(
+        "\n{:<28} {:>7} {:>5} {:>14} {:>18} {:>18} {:>7}\n",
+        "model", "threads", "batch", "pp tok/s", "tg tok/s (all)", "llama.cpp tg", "tg x"
+    );
+    for row in rows {
+        let r = &row.result;
+        for b in &r.batched {
+            let theirs = row.llama_cpp_batched.iter().find(|x| x.batch == b.batch);
+            let (reference, ratio) = match theirs {
+                Some(x) => (
+                    format!("{:.1}", x.decode_tps),
+                    format!("{:.2}", b.decode_tps.mean / x.decode_tps.max(1e-9)),
+                ),
+                None => ("-".into(), "-".into()),
+            };
+            out += &format!(
+                "{:<28} {:>7} {:>5} {:>14.1} {:>18} {:>18} {:>7}\n",
+                r.model,
+                r.threads,
+                b.batch,
+                b.prompt_tps.mean,
+                format!("{:.1} ± {:.1}", b.decode_tps.mean, b.decode_tps.sd),
+                reference,
+                ratio
+            );
+        }
+    }
+    out
 }
 
 /// The rows as a fixed-width table, like llama-bench's, with ratios when llama.cpp ran.

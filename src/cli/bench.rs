@@ -28,7 +28,13 @@ pub struct Args {
     /// Also measure decoding constrained by this JSON Schema file ('-': stdin).
     #[arg(long, value_name = "FILE")]
     pub json_schema: Option<PathBuf>,
-    /// Print one JSON object per model and thread count instead of a table.
+    /// Also measure batched decoding of this many independent sequences at once (each with
+    /// its own prompt), comma-separated, as llama-batched-bench -npl does; set
+    /// LLAMA_BATCHED_BENCH to a llama-batched-bench binary to measure it alongside.
+    #[arg(long, value_delimiter = ',')]
+    pub batch: Vec<usize>,
+    /// Print one JSON object per model and thread count (and per batch size) instead of a
+    /// table.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -48,6 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .as_deref()
             .map(read_json_schema)
             .transpose()?,
+        batch_sizes: args.batch.iter().map(|&b| b.max(1)).collect(),
     };
     let threads = if args.threads.is_empty() {
         vec![default_threads()]
@@ -71,6 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config,
         home: args.store.home.clone(),
         llama_bench: std::env::var_os("LLAMA_BENCH").map(PathBuf::from),
+        llama_batched_bench: std::env::var_os("LLAMA_BATCHED_BENCH").map(PathBuf::from),
     };
     let rows = bench::run_plan(&plan, &std::env::current_exe()?, &mut |what| {
         eprintln!("bench: {what}...")
@@ -78,9 +86,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.json {
         for row in &rows {
             println!("{}", serde_json::to_string(&bench::json_row(row))?);
+            for value in bench::json_batch_rows(row) {
+                println!("{}", serde_json::to_string(&value)?);
+            }
         }
     } else {
         print!("{}", bench::table(&rows));
+        print!("{}", bench::batch_table(&rows));
     }
     Ok(())
 }

@@ -1,8 +1,8 @@
 //! `retask serve`: an OpenAI-compatible HTTP server over a local model and embedder.
 
 use super::common::ModelArgs;
-use retask::backend::{default_threads, load_llm, open_store};
 use anyhow::Context;
+use retask::backend::{default_threads, load_llm, open_store};
 use retask::engine::embed::BertEmbedder;
 use retask::serve::{AppState, Limits};
 use retask::store::ModelKind;

@@ -17,6 +17,10 @@ pub struct BenchConfig {
     pub repetitions: usize,
     /// Also measure generation under this schema (with a chat prompt asking for JSON).
     pub json_schema: Option<serde_json::Value>,
+    /// Also measure batched decoding at these batch sizes, as `llama-batched-bench -npp
+    /// prompt_tokens -ntg gen_tokens -npl B` does: B independent sequences, each with its own
+    /// prompt, decoded together (one forward pass per step for all).
+    pub batch_sizes: Vec<usize>,
 }
 
 impl Default for BenchConfig {
@@ -26,6 +30,7 @@ impl Default for BenchConfig {
             gen_tokens: 128,
             repetitions: 3,
             json_schema: None,
+            batch_sizes: Vec::new(),
         }
     }
 }
@@ -77,6 +82,19 @@ pub struct BenchResult {
     pub prompt_tps: MeanSd,
     pub decode_tps: MeanSd,
     pub constrained: Option<ConstrainedFigures>,
+    /// Batched decoding, one entry per batch size asked for.
+    #[serde(default)]
+    pub batched: Vec<BatchFigures>,
+}
+
+/// Batched decoding of `batch` independent sequences.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BatchFigures {
+    pub batch: usize,
+    /// Aggregate prompt tokens per second over all sequences (their prompts run in one pass).
+    pub prompt_tps: MeanSd,
+    /// Aggregate generated tokens per second over all sequences (decode steps only).
+    pub decode_tps: MeanSd,
 }
 
 /// Deterministic filler tokens from the ordinary part of the vocabulary (as llama-bench uses
@@ -138,6 +156,11 @@ pub fn run(llm: &mut Llm, threads: usize, config: &BenchConfig) -> Result<BenchR
         Some(schema) => Some(constrained_figures(llm, schema, config)?),
         None => None,
     };
+    let batched = config
+        .batch_sizes
+        .iter()
+        .map(|&b| batch_figures(llm, b, config))
+        .collect::<Result<Vec<_>>>()?;
     Ok(BenchResult {
         model: llm.model_id().to_owned(),
         threads,
@@ -146,6 +169,52 @@ pub fn run(llm: &mut Llm, threads: usize, config: &BenchConfig) -> Result<BenchR
         prompt_tps: MeanSd::of(&pp),
         decode_tps: MeanSd::of(&tg),
         constrained,
+        batched,
+    })
+}
+
+/// `batch` sequences with different filler prompts of `prompt_tokens`, `gen_tokens` each,
+/// through [`Llm::generate_batch`]: prompt and decode time are taken from the per-sequence
+/// statistics, which the batch shares (every sequence's prompt runs in the first pass and
+/// every decode step is one pass for all).
+fn batch_figures(llm: &mut Llm, batch: usize, config: &BenchConfig) -> Result<BatchFigures> {
+    let batch = batch.max(1);
+    let options = GenerateOptions {
+        max_tokens: config.gen_tokens,
+        sampling: SamplingOptions::greedy(),
+        ignore_eos: true,
+        ..GenerateOptions::default()
+    };
+    let base = filler_tokens(llm, config.prompt_tokens + batch);
+    let mut pp = Vec::new();
+    let mut tg = Vec::new();
+    for _ in 0..config.repetitions {
+        llm.clear_prefix_cache();
+        // Distinct prompts (a shifted window of the filler), so no prefix is shared.
+        let requests: Vec<GenerateRequest> = (0..batch)
+            .map(|i| GenerateRequest {
+                prompt: Prompt::Tokens(base[i..i + config.prompt_tokens].to_vec()),
+                options: options.clone(),
+            })
+            .collect();
+        let started = Instant::now();
+        let out = llm.generate_batch(&requests)?;
+        let total = started.elapsed().as_secs_f64();
+        let prompt_secs = out
+            .iter()
+            .map(|g| g.stats.prompt_seconds)
+            .fold(0.0, f64::max);
+        // The first token of each sequence comes from the prompt pass; the decode passes
+        // make the rest (llama-batched-bench likewise counts the tokens of its decode passes).
+        let generated: usize = out.iter().map(|g| g.stats.generated_tokens).sum();
+        let decoded = generated.saturating_sub(batch);
+        pp.push((batch * config.prompt_tokens) as f64 / prompt_secs.max(1e-9));
+        tg.push(decoded as f64 / (total - prompt_secs).max(1e-9));
+    }
+    Ok(BatchFigures {
+        batch,
+        prompt_tps: MeanSd::of(&pp),
+        decode_tps: MeanSd::of(&tg),
     })
 }
 
