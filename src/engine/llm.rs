@@ -17,7 +17,7 @@ use super::chat::{ChatTemplate, Message};
 use super::error::Result;
 use super::gguf::GgufFile;
 use super::kv_cache::KvCache;
-use super::models::{self, CausalLm, ModelInfo, SeqInput};
+use super::models::{self, CausalLm, Logits, ModelInfo, SeqInput};
 use super::sampler::SamplingOptions;
 use super::tokenizer::Tokenizer;
 use serde::{Deserialize, Serialize};
@@ -179,8 +179,9 @@ pub struct LoadOptions {
     pub tokenizer_json: Option<PathBuf>,
     /// How many sequences' KV caches to keep for prefix reuse.
     pub prefix_cache_entries: usize,
-    /// Which matrix kernels to use (candle's are the bit-exact reference).
-    pub kernels: super::quant::Kernels,
+    /// Dequantize every weight to f32 and keep keys/values in f32: slow, free of quantization
+    /// noise (the reference for comparisons with other implementations).
+    pub dequantize: bool,
 }
 
 impl Default for LoadOptions {
@@ -188,7 +189,7 @@ impl Default for LoadOptions {
         LoadOptions {
             tokenizer_json: None,
             prefix_cache_entries: 4,
-            kernels: super::quant::Kernels::default(),
+            dequantize: false,
         }
     }
 }
@@ -215,9 +216,11 @@ impl Llm {
     /// Loads a GGUF model file; `id` names it in statistics and logs.
     pub fn load(path: &Path, id: &str, options: &LoadOptions) -> Result<Llm> {
         let mut gguf = GgufFile::open(path)?;
-        gguf.set_kernels(options.kernels);
         let tokenizer = Tokenizer::from_gguf(&gguf, options.tokenizer_json.as_deref())?;
-        let model = models::load(&mut gguf)?;
+        let config = models::LoadConfig {
+            dequantize: options.dequantize,
+        };
+        let model = models::load(&mut gguf, &config)?;
         let arch = model.info().architecture.clone();
         let template_src = gguf.string("tokenizer.chat_template").ok();
         let piece = |id: Option<u32>| id.and_then(|i| tokenizer.piece(i)).unwrap_or("").to_owned();
@@ -341,8 +344,7 @@ impl Llm {
     /// tokens with it (leaving at least one token to run, since the last prompt position's
     /// logits are needed), or a new one. The entry stays in the store, so several sequences
     /// of one batch that share a prefix (the calls of one conversation) all start from it: a
-    /// copy is a memory copy, recomputing the prefix a forward pass over it. A failed copy
-    /// (out of memory) falls back to a new cache.
+    /// copy is a memory copy, recomputing the prefix a forward pass over it.
     pub(crate) fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
         let best = self
             .prefixes
@@ -354,8 +356,10 @@ impl Llm {
             self.clock += 1;
             let entry = &mut self.prefixes[i];
             entry.last_used = self.clock;
-            if let Ok(cache) = entry.cache.try_clone_prefix(n) {
-                return (cache, n);
+            // A sliding-window cache may not hold the window before `n` any more.
+            let (cache, kept) = entry.cache.clone_prefix(n);
+            if kept > 0 {
+                return (cache, kept);
             }
         }
         (self.model.new_cache(), 0)
@@ -406,11 +410,9 @@ impl Llm {
         Session::new(self)
     }
 
-    /// One forward pass, run on a pool worker: the kernels' parallel loops then start from
-    /// inside the pool instead of each paying a cross-thread hand-off from this thread.
-    pub(crate) fn forward(&self, inputs: &mut [SeqInput<'_>]) -> Result<candle_core::Tensor> {
-        let model = &self.model;
-        rayon::scope(|_| model.forward(inputs))
+    /// One forward pass (on the engine's thread team).
+    pub(crate) fn forward(&self, inputs: &mut [SeqInput<'_>], logits: &mut Logits) -> Result<()> {
+        self.model.forward(inputs, logits)
     }
 }
 
