@@ -24,7 +24,7 @@ fn class_of<'a>(lexicon: &'a Lexicon, name: &str) -> Option<&'a str> {
 }
 
 /// Replaces every whole-word, case-insensitive occurrence of `from` in `text` by `to`
-/// (a plural `s` after it goes with it).
+/// (a plural `s` or `es` after it goes with it).
 fn replace_words(text: &str, from: &str, to: &str) -> String {
     let lower = text.to_lowercase();
     let from = from.to_lowercase();
@@ -36,11 +36,17 @@ fn replace_words(text: &str, from: &str, to: &str) -> String {
             let end = i + from.len();
             let rest = &lower[end..];
             let whole = rest.is_empty() || !rest.starts_with(|c: char| c.is_alphanumeric());
-            let plural =
-                rest.starts_with('s') && !rest[1..].starts_with(|c: char| c.is_alphanumeric());
-            if whole || plural {
+            let ends_at = |n: usize| !rest[n..].starts_with(|c: char| c.is_alphanumeric());
+            let plural = if rest.starts_with("es") && ends_at(2) {
+                2
+            } else if rest.starts_with('s') && ends_at(1) {
+                1
+            } else {
+                0
+            };
+            if whole || plural > 0 {
                 out.push_str(to);
-                i = end + usize::from(plural);
+                i = end + plural;
                 continue;
             }
         }

@@ -32,7 +32,12 @@ fn without(names: &[&str]) -> (EvalPair, TransferTask) {
     pair.target_scene
         .nodes
         .retain(|n| !names.contains(&n.name.as_str()));
-    let ids: Vec<String> = pair.target_scene.nodes.iter().map(|n| n.id.clone()).collect();
+    let ids: Vec<String> = pair
+        .target_scene
+        .nodes
+        .iter()
+        .map(|n| n.id.clone())
+        .collect();
     pair.target_scene
         .edges
         .retain(|e| ids.contains(&e.from) && ids.contains(&e.to));
@@ -54,10 +59,19 @@ fn step(text: &str, objects: &[&str]) -> TargetStep {
 fn good_sequence() -> TargetSequence {
     TargetSequence {
         steps: vec![
-            step("Peel and chop the potatoes", &["potato", "knife", "cutting_board"]),
+            step(
+                "Peel and chop the potatoes",
+                &["potato", "knife", "cutting_board"],
+            ),
             step("Coat the squid rings in flour", &["squid", "flour", "bowl"]),
-            step("Heat oil in the frying pan on the stove", &["oil", "frying_pan", "stove"]),
-            step("Fry the potatoes and the squid", &["potato", "squid", "frying_pan"]),
+            step(
+                "Heat oil in the frying pan on the stove",
+                &["oil", "frying_pan", "stove"],
+            ),
+            step(
+                "Fry the potatoes and the squid",
+                &["potato", "squid", "frying_pan"],
+            ),
         ],
     }
 }
@@ -100,7 +114,10 @@ fn grounded_fails_on_an_object_the_target_lacks_named_in_the_text_or_listed_by_i
     let v = verdict(&pair, &task, &sequence);
     assert!(!v.grounded.pass);
     assert!(
-        v.grounded.problems.iter().any(|p| p.contains("`frying pan`")),
+        v.grounded
+            .problems
+            .iter()
+            .any(|p| p.contains("`frying pan`")),
         "{:?}",
         v.grounded.problems
     );
@@ -111,7 +128,11 @@ fn grounded_fails_on_an_object_the_target_lacks_named_in_the_text_or_listed_by_i
     sequence.steps[0].objects.push("pan_7".into());
     let v = verdict(&pair, &task, &sequence);
     assert!(!v.grounded.pass);
-    assert!(v.grounded.problems[0].contains("`pan_7`"), "{:?}", v.grounded.problems);
+    assert!(
+        v.grounded.problems[0].contains("`pan_7`"),
+        "{:?}",
+        v.grounded.problems
+    );
     // A product is grounded from the step that makes it on, not before.
     let mut sequence = good_sequence();
     sequence.steps[1].objects.push("made:batter".into());
@@ -145,7 +166,10 @@ fn roles_fail_when_a_required_role_is_left_unfilled_and_accept_a_substitute() {
     let (pair, task) = without(&["frying pan"]);
     let mut sequence = good_sequence();
     sequence.steps[2] = step("Heat oil in the wok on the stove", &["oil", "wok", "stove"]);
-    sequence.steps[3] = step("Fry the potatoes and the squid", &["potato", "squid", "wok"]);
+    sequence.steps[3] = step(
+        "Fry the potatoes and the squid",
+        &["potato", "squid", "wok"],
+    );
     let v = verdict(&pair, &task, &sequence);
     assert!(v.grounded.pass && v.roles.pass, "{v:?}");
 }
@@ -177,7 +201,11 @@ fn executable_follows_the_executor_and_counts_failure_kinds() {
     let verdict = Judge::executable(&execute(&task.target_scene, &bad));
     assert!(!verdict.pass);
     assert_eq!(verdict.exec_share, Some(0.0));
-    assert_eq!(verdict.failure_kinds.get("unmet_precondition"), Some(&1), "{verdict:?}");
+    assert_eq!(
+        verdict.failure_kinds.get("unmet_precondition"),
+        Some(&1),
+        "{verdict:?}"
+    );
     assert!(verdict.first_failure.is_some());
     // No steps at all is not an executable transfer.
     let empty = Judge::executable(&execute(&task.target_scene, &Plan::default()));
@@ -227,12 +255,27 @@ fn a_predicted_activity_matches_the_reference_by_base_form_action_group_and_clas
         verb: verb.into(),
         noun: noun.into(),
     };
-    assert_eq!(matches_reference(&c("fry", "potato"), reference, lexicon), (true, true));
-    assert_eq!(matches_reference(&c("frying", "squid"), reference, lexicon), (true, true));
+    assert_eq!(
+        matches_reference(&c("fry", "potato"), reference, lexicon),
+        (true, true)
+    );
+    assert_eq!(
+        matches_reference(&c("frying", "squid"), reference, lexicon),
+        (true, true)
+    );
     // Cooking is frying's action group; shrimp is squid's lexicon class.
-    assert_eq!(matches_reference(&c("cook", "shrimp"), reference, lexicon), (true, true));
-    assert_eq!(matches_reference(&c("use", "phone"), reference, lexicon), (false, false));
-    assert_eq!(matches_reference(&c("wash", "potato"), reference, lexicon), (false, true));
+    assert_eq!(
+        matches_reference(&c("cook", "shrimp"), reference, lexicon),
+        (true, true)
+    );
+    assert_eq!(
+        matches_reference(&c("use", "phone"), reference, lexicon),
+        (false, false)
+    );
+    assert_eq!(
+        matches_reference(&c("wash", "potato"), reference, lexicon),
+        (false, true)
+    );
 }
 
 #[test]
@@ -258,17 +301,19 @@ fn the_rule_baseline_keeps_substitutes_and_drops_what_it_cannot_place() {
     let v = verdict(&pair, &task, &sequence);
     assert!(v.grounded.pass, "{:?}", v.grounded.problems);
 
-    let (_, task) = without(&["phone"]);
+    // Squid and shrimp are the target's only seafood: with both gone, the squid steps go.
+    let (_, task) = without(&["squid", "shrimp"]);
     let sequence = baseline::transfer(
         &task.source_sequence,
         &task.source_scene,
         &task.target_scene,
         &dataset().lexicon,
     );
-    let phone = sequence
+    let squid = sequence
         .steps
         .iter()
-        .find(|s| task.source_sequence[s.source.unwrap()] == "Use Phone")
+        .find(|s| task.source_sequence[s.source.unwrap()] == "Saute marinated squid rings")
         .unwrap();
-    assert_eq!(phone.decision, Decision::Drop, "no other device in the target");
+    assert_eq!(squid.decision, Decision::Drop);
+    assert!(squid.text.is_empty() && squid.objects.is_empty());
 }

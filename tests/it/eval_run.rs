@@ -3,16 +3,15 @@
 //! with SIGKILL and resumed gives the same records as an uninterrupted one; shards merged
 //! equal one run.
 
-use crate::support::models::{llm, model_path, SMOLLM2};
 use crate::support::embed::default_embedder;
+use crate::support::models::{llm, model_path, SMOLLM2};
 use retask::data::Dataset;
-use retask::retrieval::RetrievalDatabases;
 use retask::eval::results::{read_records, RESULTS_FILE};
 use retask::eval::summary::{range_of, Filter};
 use retask::eval::{
-    self, EvalConfig, EvalRecord, ModelIdentity, Models, RunInfo, Selection, Shard, Summary,
-    System,
+    self, EvalConfig, EvalRecord, ModelIdentity, Models, RunInfo, Selection, Shard, Summary, System,
 };
+use retask::retrieval::RetrievalDatabases;
 use retask::transfer::pipeline::TransferOptions;
 use std::path::Path;
 use std::process::Command;
@@ -133,20 +132,33 @@ fn the_summary_tables_and_figure_agree_with_the_records() {
     let run = small_run();
     assert_eq!(run.records.len(), LIMIT * System::ALL.len());
     for filter in [Filter::Requirements, Filter::Predicted] {
-        let table = run.summary.success.iter().find(|t| t.filter == filter).unwrap();
+        let table = run
+            .summary
+            .success
+            .iter()
+            .find(|t| t.filter == filter)
+            .unwrap();
         for row in &table.rows {
             let mine: Vec<&EvalRecord> = run
                 .records
                 .iter()
                 .filter(|r| r.key.system == row.system && filter.passes(r))
                 .collect();
-            assert_eq!(row.total.filtered, mine.len(), "{:?} {filter:?}", row.system);
+            assert_eq!(
+                row.total.filtered,
+                mine.len(),
+                "{:?} {filter:?}",
+                row.system
+            );
             assert_eq!(
                 row.total.success,
                 mine.iter().filter(|r| r.verdict.success).count()
             );
             for (i, cell) in row.ranges.iter().enumerate() {
-                let n = mine.iter().filter(|r| range_of(r.inclusion_ratio) == i).count();
+                let n = mine
+                    .iter()
+                    .filter(|r| range_of(r.inclusion_ratio) == i)
+                    .count();
                 assert_eq!(cell.filtered, n);
             }
         }
@@ -156,13 +168,22 @@ fn the_summary_tables_and_figure_agree_with_the_records() {
         let v = &record.verdict;
         let expected =
             v.grounded.pass && v.roles.pass && v.executable.as_ref().is_none_or(|e| e.pass);
-        assert_eq!(v.success, expected && record.error.is_none(), "{:?}", record.key);
+        assert_eq!(
+            v.success,
+            expected && record.error.is_none(),
+            "{:?}",
+            record.key
+        );
         if record.key.system == System::RuleBaseline {
             assert!(record.baseline.is_some() && v.executable.is_none());
         } else if record.error.is_none() {
             let t = record.transfer.as_ref().unwrap();
             assert_eq!(record.target_actions, t.target_sequence.performed().count());
-            assert!(record.activity.is_some(), "{:?}: every variant has a C", record.key);
+            assert!(
+                record.activity.is_some(),
+                "{:?}: every variant has a C",
+                record.key
+            );
         }
     }
     let text = std::fs::read_to_string(run.dir.path().join(eval::SUMMARY_JSON)).unwrap();
@@ -170,7 +191,11 @@ fn the_summary_tables_and_figure_agree_with_the_records() {
     assert_eq!(&parsed, &run.summary);
     let md = std::fs::read_to_string(run.dir.path().join(eval::SUMMARY_MD)).unwrap();
     for system in System::ALL {
-        assert!(md.contains(system.label()), "{} missing from summary.md", system.label());
+        assert!(
+            md.contains(system.label()),
+            "{} missing from summary.md",
+            system.label()
+        );
     }
     assert!(md.contains("GPT-4o Property (RAG) (paper) | 96.0 | 95.9 | 98.1 | 97.0 (318 / 328)"));
     let svg = std::fs::read_to_string(run.dir.path().join(eval::FIGURE_SVG)).unwrap();
@@ -280,8 +305,12 @@ fn shards_merged_equal_one_run() {
             &mut |_| {},
         )
         .unwrap();
-        eval::write_summary(dir, &run_info(&none, systems.clone(), outcome.selected_pairs), None)
-            .unwrap()
+        eval::write_summary(
+            dir,
+            &run_info(&none, systems.clone(), outcome.selected_pairs),
+            None,
+        )
+        .unwrap()
     };
     let whole = tempfile::tempdir().unwrap();
     let one = run_into(whole.path(), None);
