@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Transfer an action sequence to a target space (the paper's pipeline).
     Transfer(Box<cli::transfer::Args>),
+    /// Decompose a target sequence into move/take/drop/interact primitives and execute them.
+    Decompose(cli::decompose::Args),
     /// Run the paper's benchmark on a local model, judged automatically (and compare, merge).
     Eval(Box<cli::eval::Args>),
     /// List, pull and verify models in the local model store.
@@ -36,6 +38,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Transfer(args) => cli::transfer::run(*args),
+        Command::Decompose(args) => cli::decompose::run(args),
         Command::Eval(args) => cli::eval::run(*args),
         Command::Models(args) => cli::models::run(args),
         Command::Generate(args) => cli::generate::run(args),

@@ -3,7 +3,7 @@
 //! with SIGKILL and resumed gives the same records as an uninterrupted one; shards merged
 //! equal one run.
 
-use crate::support::embed::default_embedder;
+use crate::support::retrieval::databases;
 use crate::support::models::{llm, model_path, SMOLLM2};
 use retask::data::Dataset;
 use retask::eval::results::{read_records, RESULTS_FILE};
@@ -11,7 +11,6 @@ use retask::eval::summary::{range_of, Filter};
 use retask::eval::{
     self, EvalConfig, EvalRecord, ModelIdentity, Models, RunInfo, Selection, Shard, Summary, System,
 };
-use retask::retrieval::RetrievalDatabases;
 use retask::transfer::pipeline::TransferOptions;
 use std::path::Path;
 use std::process::Command;
@@ -26,6 +25,7 @@ fn dataset() -> &'static Dataset {
     DATA.get_or_init(|| Dataset::load_default().unwrap())
 }
 
+/// What `retask eval --rounds 1 --seed 42` runs with.
 /// What `retask eval --rounds 1 --seed 42` runs with.
 /// The retrieval databases of the committed dataset, built once.
 fn databases() -> &'static RetrievalDatabases {
