@@ -3,8 +3,8 @@
 //! with SIGKILL and resumed gives the same records as an uninterrupted one; shards merged
 //! equal one run.
 
-use crate::support::retrieval::databases;
 use crate::support::models::{llm, model_path, SMOLLM2};
+use crate::support::retrieval::databases;
 use retask::data::Dataset;
 use retask::eval::results::{read_records, RESULTS_FILE};
 use retask::eval::summary::{range_of, Filter};
@@ -26,20 +26,6 @@ fn dataset() -> &'static Dataset {
 }
 
 /// What `retask eval --rounds 1 --seed 42` runs with.
-/// What `retask eval --rounds 1 --seed 42` runs with.
-/// The retrieval databases of the committed dataset, built once.
-fn databases() -> &'static RetrievalDatabases {
-    static DATABASES: OnceLock<RetrievalDatabases> = OnceLock::new();
-    DATABASES.get_or_init(|| {
-        RetrievalDatabases::build(
-            dataset(),
-            std::sync::Arc::new(default_embedder(2)),
-            &mut |_| {},
-        )
-        .unwrap()
-    })
-}
-
 fn options() -> TransferOptions {
     TransferOptions {
         sampling: retask::engine::SamplingOptions {
