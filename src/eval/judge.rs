@@ -177,6 +177,7 @@ impl<'a> Judge<'a> {
     }
 
     /// Every rule criterion of one S_t. `execution` is `None` for the baseline.
+    #[allow(clippy::too_many_arguments)]
     pub fn judge(
         &self,
         pair: &EvalPair,
