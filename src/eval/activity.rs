@@ -44,7 +44,10 @@ fn action_of(verb: &str) -> Option<Action> {
 }
 
 /// What G_t must have for an action group; `None` when the group needs nothing.
-fn need(group: ActionGroup) -> Option<(&'static str, fn(&Affordances) -> bool)> {
+/// What an action needs (in words) and the test an object of G_t must pass.
+type Need = (&'static str, fn(&Affordances) -> bool);
+
+fn need(group: ActionGroup) -> Option<Need> {
     Some(match group {
         ActionGroup::Cook => ("something that heats", |a| a.heats),
         ActionGroup::Cut => ("a cutting tool", |a| a.has_tool(ToolClass::Cutting)),

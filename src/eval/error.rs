@@ -37,12 +37,17 @@ pub enum EvalError {
         dir.display()
     )]
     Empty { dir: PathBuf },
+    /// Boxed: a task error is large, and every function of the evaluation returns this type.
     #[error(transparent)]
-    Task(#[from] crate::transfer::task::TaskError),
-    #[error(transparent)]
-    Transfer(#[from] crate::transfer::TransferError),
+    Task(Box<crate::transfer::task::TaskError>),
     #[error("cannot draw {}: {message}", path.display())]
     Plot { path: PathBuf, message: String },
+}
+
+impl From<crate::transfer::task::TaskError> for EvalError {
+    fn from(e: crate::transfer::task::TaskError) -> EvalError {
+        EvalError::Task(Box::new(e))
+    }
 }
 
 impl EvalError {

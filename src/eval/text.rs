@@ -115,7 +115,7 @@ pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
         })
         .filter(|(_, w)| !w.is_empty())
         .collect();
-    by_length.sort_by(|a, b| b.1.len().cmp(&a.1.len()));
+    by_length.sort_by_key(|(_, w)| std::cmp::Reverse(w.len()));
     let mut taken = vec![false; said.len()];
     let mut found: Vec<&'a str> = Vec::new();
     for (name, name_words) in &by_length {
