@@ -26,7 +26,7 @@ use crate::retrieval::RetrievalDatabases;
 use crate::transfer::context::PairContext;
 use crate::transfer::pipeline::{transfer_many, TransferOptions};
 use crate::transfer::result::TransferResult;
-use crate::transfer::stages::CoreActivity;
+use crate::transfer::stages::{CoreActivity, Stage};
 use crate::transfer::task::TransferTask;
 use crate::transfer::variant::Variant;
 use std::collections::BTreeMap;
@@ -444,7 +444,7 @@ fn infer_core_activities(
             .ok();
         slots.push(call.is_some());
         if let Some(call) = call {
-            requests.push(call.request(&options.sampling));
+            requests.push(call.request(&options.sampling_for(Stage::CoreActivity, 0)));
         }
     }
     let generations = if requests.is_empty() {

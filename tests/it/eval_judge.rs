@@ -301,21 +301,19 @@ fn the_rule_baseline_keeps_substitutes_and_drops_what_it_cannot_place() {
     let v = verdict(&pair, &task, &sequence);
     assert!(v.grounded.pass, "{:?}", v.grounded.problems);
 
-    let (_, task) = without(&["phone"]);
+    // Squid and shrimp are the target's only seafood: with both gone, the squid steps go.
+    let (_, task) = without(&["squid", "shrimp"]);
     let sequence = baseline::transfer(
         &task.source_sequence,
         &task.source_scene,
         &task.target_scene,
         &dataset().lexicon,
     );
-    let phone = sequence
+    let squid = sequence
         .steps
         .iter()
-        .find(|s| task.source_sequence[s.source.unwrap()] == "Use Phone")
+        .find(|s| task.source_sequence[s.source.unwrap()] == "Saute marinated squid rings")
         .unwrap();
-    assert_eq!(
-        phone.decision,
-        Decision::Drop,
-        "no other device in the target"
-    );
+    assert_eq!(squid.decision, Decision::Drop);
+    assert!(squid.text.is_empty() && squid.objects.is_empty());
 }

@@ -210,7 +210,7 @@ fn a_report_of_a_real_run_works_in_chromium() {
     );
 
     // The same transfer as `retask transfer --html` writes it: the view alone.
-    let dataset = retask::data::Dataset::load(&crate::support::data::committed()).unwrap();
+    let dataset = retask::data::Dataset::load(crate::support::data::committed()).unwrap();
     let task = TransferTask::from_pair(&dataset, &record.key.pair_id).unwrap();
     let single = run.path().join("transfer.html");
     let html = retask::report::transfer_html(&task, &[record.transfer.clone().unwrap()]).unwrap();
