@@ -10,7 +10,7 @@
 //! that its final state equals [`Execution::replay`]'s).
 
 use crate::data::scene::{ObjectCategory, Relation};
-use crate::transfer::display::substitution_parts;
+use crate::transfer::display::replacement_parts;
 use crate::transfer::executor::{Execution, Finding};
 use crate::transfer::result::TransferResult;
 use crate::transfer::scene::{Scene, SceneNode};
@@ -336,7 +336,7 @@ fn sequence_rows(task: &TransferTask, sequence: &TargetSequence) -> Vec<Sequence
                 .cloned();
             let (removed, added) = match (step.decision, &source_text) {
                 (Decision::Modify | Decision::Keep, Some(source)) => {
-                    substitution_parts(source, &step.text, &step.objects, task)
+                    replacement_parts(source, &step.text, &step.objects, task)
                 }
                 _ => (Vec::new(), Vec::new()),
             };

@@ -37,7 +37,7 @@ fn mentions(text: &str, name: &str) -> bool {
 /// The substitutions a modified step makes: the source objects its source text names that
 /// the target text does not (`pan`), and the target objects it uses that the source text does
 /// not name (`pot`). The HTML report marks these; [`replacements`] writes them as text.
-pub fn substitution_parts(
+pub fn replacement_parts(
     source_text: &str,
     target_text: &str,
     target_objects: &[String],
@@ -60,7 +60,7 @@ pub fn substitution_parts(
     (removed, added)
 }
 
-/// The substitutions a modified step makes (see [`substitution_parts`]), as `(pan → pot)`,
+/// The substitutions a modified step makes (see [`replacement_parts`]), as `(pan → pot)`,
 /// `(+ salt)` or `(− pepper)`.
 pub fn replacements(
     source_text: &str,
@@ -68,7 +68,7 @@ pub fn replacements(
     target_objects: &[String],
     task: &TransferTask,
 ) -> String {
-    let (removed, added) = substitution_parts(source_text, target_text, target_objects, task);
+    let (removed, added) = replacement_parts(source_text, target_text, target_objects, task);
     match (removed.is_empty(), added.is_empty()) {
         (true, true) => String::new(),
         (false, false) => format!("({} → {})", removed.join(", "), added.join(", ")),
@@ -290,7 +290,7 @@ mod tests {
     }
 
     #[test]
-    fn substitutions_name_what_left_and_what_came() {
+    fn replacements_name_what_left_and_what_came() {
         let task = TransferTask {
             id: None,
             source_sequence: vec!["Fry the steak in the frying pan".into()],

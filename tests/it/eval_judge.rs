@@ -22,8 +22,39 @@ fn dataset() -> &'static Dataset {
     DATA.get_or_init(|| Dataset::load_default().expect("the committed dataset loads"))
 }
 
+/// The pair, with three objects added to its target: since dataset v2 a target keeps only its
+/// base kitchen's own fixtures (this one has no stove), and products made before the video
+/// (`mixture`) and the second seafood (`shrimp`) are no longer sampled into it. Each test below
+/// needs a kitchen where the deep-fried dish can be made, and a substitute for the squid, so
+/// the scene is fixed here rather than taken from whatever the builder samples.
 fn pair() -> EvalPair {
-    dataset().pair(PAIR).expect("pair exists").clone()
+    use retask::data::scene::{Edge, ObjectCategory, ObjectNode, Relation};
+    let mut pair = dataset().pair(PAIR).expect("pair exists").clone();
+    let node = |id: &str, category, state: &str| ObjectNode {
+        id: id.into(),
+        name: id.into(),
+        category,
+        initial_state: state.into(),
+        final_state: None,
+    };
+    let scene = &mut pair.target_scene;
+    for (id, category, state) in [
+        ("stove", ObjectCategory::Appliance, "off"),
+        ("shrimp", ObjectCategory::Ingredient, "raw"),
+        ("mixture", ObjectCategory::Product, "prepared"),
+    ] {
+        assert!(
+            scene.nodes.iter().all(|n| n.id != id),
+            "{PAIR}'s target has {id} now: drop it from the additions"
+        );
+        scene.nodes.push(node(id, category, state));
+    }
+    scene.edges.push(Edge {
+        from: "shrimp".into(),
+        relation: Relation::In,
+        to: "fridge".into(),
+    });
+    pair
 }
 
 /// The pair with the named objects removed from its target scene.
@@ -162,13 +193,13 @@ fn roles_fail_when_a_required_role_is_left_unfilled_and_accept_a_substitute() {
     assert_eq!(unfilled, ["fat"]);
     assert!(!v.success);
 
-    // The wok is an acceptable frying vessel.
+    // A pot is an acceptable frying vessel.
     let (pair, task) = without(&["frying pan"]);
     let mut sequence = good_sequence();
-    sequence.steps[2] = step("Heat oil in the wok on the stove", &["oil", "wok", "stove"]);
+    sequence.steps[2] = step("Heat oil in the pot on the stove", &["oil", "pot", "stove"]);
     sequence.steps[3] = step(
         "Fry the potatoes and the squid",
-        &["potato", "squid", "wok"],
+        &["potato", "squid", "pot"],
     );
     let v = verdict(&pair, &task, &sequence);
     assert!(v.grounded.pass && v.roles.pass, "{v:?}");
