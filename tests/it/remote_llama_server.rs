@@ -317,6 +317,11 @@ fn a_server_without_json_schema_support_is_detected_and_asked_for_json_objects()
     // The model (135M parameters, unconstrained by the schema) may miss it; either way a
     // document that comes back is valid, and a miss is the bounded, named error.
     match result {
+        // A reply cut by max_tokens is handed back as such (finish_reason "length"), so that
+        // `generate_json` names it as an incomplete document rather than an invalid one.
+        Ok(generation) if generation.stats.stop_reason == StopReason::MaxTokens => {
+            assert!(parse_json_generation(&generation).is_err());
+        }
         Ok(generation) => {
             let document = parse_json_generation(&generation).unwrap();
             assert!(document["answer"].is_string(), "{document}");

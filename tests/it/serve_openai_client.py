@@ -86,11 +86,16 @@ out["json_schema"] = {
 
 anything = client.chat.completions.create(
     model=chat_model,
-    messages=[{"role": "user", "content": "Describe a cup in JSON."}],
-    max_tokens=120,
+    messages=[
+        {"role": "user", "content": 'Describe a cup in JSON with two keys: "name" and "colour".'}
+    ],
+    max_tokens=400,
     seed=4,
     response_format={"type": "json_object"},
 )
+# json_object mode guarantees JSON syntax, not brevity: a reply cut by max_tokens is not a
+# document, and the server says so with finish_reason "length".
+assert anything.choices[0].finish_reason == "stop", anything.choices[0]
 out["json_object"] = json.loads(anything.choices[0].message.content)
 
 texts = ["wash the cup in the sink", "put the pan on the stove"]
