@@ -22,6 +22,7 @@ use super::sampler::SamplingOptions;
 use super::tokenizer::Tokenizer;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// What to continue from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -315,7 +316,12 @@ impl Llm {
 
     /// Runs `requests` together, one batched forward pass per step; the first failure of any
     /// of them is the result.
+    ///
+    /// Prompt prefixes that several of the requests share and the prefix cache does not hold
+    /// yet are computed once first (see [`Self::warm_shared_prefixes`]), so each request
+    /// starts from the cache instead of computing the shared part itself.
     pub fn generate_batch(&mut self, requests: &[GenerateRequest]) -> Result<Vec<Generation>> {
+        let charges = self.warm_shared_prefixes(requests);
         let mut session = self.session();
         let mut ids = Vec::with_capacity(requests.len());
         for request in requests {
@@ -336,8 +342,99 @@ impl Llm {
         }
         Ok(done
             .into_iter()
-            .map(|g| g.expect("every sequence finished"))
+            .zip(charges)
+            .map(|(g, (tokens, seconds))| {
+                let mut generation = g.expect("every sequence finished");
+                let stats = &mut generation.stats;
+                stats.reused_prompt_tokens = stats.reused_prompt_tokens.saturating_sub(tokens);
+                stats.prompt_seconds += seconds;
+                generation
+            })
             .collect())
+    }
+
+    /// Computes, once each, the prompt prefixes that two or more of `requests` share and
+    /// the prefix cache lacks (by at least [`MIN_WARM_TOKENS`]), shortest first so that a
+    /// longer one starts from a shorter one, and stores them in the prefix cache. Without
+    /// it, requests that join one batch together each compute their common prefix, since
+    /// none of them is in the cache when the others start.
+    ///
+    /// Returns, per request, the prompt tokens and seconds the warm-up spent for it: each
+    /// warmed prefix is charged to the first request that starts with it, which then
+    /// reports those tokens as computed rather than reused, so the batch's statistics still
+    /// add up to the work done.
+    fn warm_shared_prefixes(&mut self, requests: &[GenerateRequest]) -> Vec<(usize, f64)> {
+        let mut charges = vec![(0usize, 0.0f64); requests.len()];
+        if requests.len() < 2 || self.prefix_capacity == 0 {
+            return charges;
+        }
+        // A request that cannot be tokenized fails in `Session::add`; warm nothing.
+        let Ok(tokens) = requests
+            .iter()
+            .map(|r| self.prompt_tokens(&r.prompt))
+            .collect::<Result<Vec<_>>>()
+        else {
+            return charges;
+        };
+        let cached = |prefixes: &[CachedPrefix], t: &[u32]| {
+            prefixes
+                .iter()
+                .map(|p| common_prefix(&p.tokens, t))
+                .max()
+                .unwrap_or(0)
+        };
+        // (request holding it, length) of each distinct shared prefix; a request's last
+        // prompt token always runs with it, so a prefix stops before it.
+        let mut shared: Vec<(usize, usize)> = Vec::new();
+        for i in 0..tokens.len() {
+            for j in i + 1..tokens.len() {
+                let (a, b) = (&tokens[i], &tokens[j]);
+                let n = common_prefix(a, b)
+                    .min(a.len().saturating_sub(1))
+                    .min(b.len().saturating_sub(1));
+                if n < MIN_WARM_TOKENS || cached(&self.prefixes, &a[..n]) + MIN_WARM_TOKENS > n {
+                    continue;
+                }
+                if !shared
+                    .iter()
+                    .any(|&(k, m)| m == n && tokens[k][..m] == a[..n])
+                {
+                    shared.push((i, n));
+                }
+            }
+        }
+        shared.sort_by_key(|&(_, n)| n);
+        // Room for every warmed prefix besides what the batch may reuse already; the next
+        // check-in shrinks the store back to its capacity.
+        let capacity = self.prefix_capacity;
+        self.prefix_capacity = capacity.max(self.prefixes.len() + shared.len());
+        for (i, n) in shared {
+            let prefix = &tokens[i][..n];
+            if cached(&self.prefixes, prefix) + MIN_WARM_TOKENS > n {
+                continue;
+            }
+            let started = Instant::now();
+            let warm = GenerateRequest {
+                prompt: Prompt::Tokens(prefix.to_vec()),
+                options: GenerateOptions {
+                    max_tokens: 0,
+                    sampling: SamplingOptions::greedy(),
+                    ..GenerateOptions::default()
+                },
+            };
+            let Ok(generation) = self.generate_streaming(&warm, &mut |_| {}) else {
+                break;
+            };
+            let first = tokens
+                .iter()
+                .position(|t| t.starts_with(prefix))
+                .expect("the prefix's own request");
+            let stats = &generation.stats;
+            charges[first].0 += stats.prompt_tokens - stats.reused_prompt_tokens;
+            charges[first].1 += started.elapsed().as_secs_f64();
+        }
+        self.prefix_capacity = capacity;
+        charges
     }
 
     /// A cache for `tokens`: a copy of the shared part of the cached prefix sharing the most
@@ -449,6 +546,10 @@ impl TextGenerator for Llm {
         self.prefix_capacity = self.prefix_capacity.max(conversations);
     }
 }
+
+/// The fewest uncached tokens a shared prefix must have for a batch to compute it first
+/// ([`Llm::warm_shared_prefixes`]): below that, the extra forward pass is not worth it.
+pub const MIN_WARM_TOKENS: usize = 32;
 
 fn common_prefix(a: &[u32], b: &[u32]) -> usize {
     a.iter().zip(b).take_while(|(x, y)| x == y).count()

@@ -12,8 +12,10 @@
 //! Φts calls (the long ones) of a batch are decoded together instead of one per round.
 //!
 //! Prefix reuse: every call of a task starts with the same system message, S, G (and G_t)
-//! (see [`crate::transfer::prompt`]); the pipeline asks the generator to keep one cached
-//! prefix per task of the batch alive ([`TextGenerator::reserve_prefix_cache`]).
+//! (see [`crate::transfer::prompt`]); the pipeline asks the generator to keep the cached
+//! prefixes of every task's branches alive ([`TextGenerator::reserve_prefix_cache`]), and
+//! the engine computes a prefix that several calls of one batch share once, before them
+//! ([`crate::engine::Llm::generate_batch`]).
 
 use super::context::{Guidance, PairContext, Refinement, StageCall};
 use super::error::TransferError;
@@ -593,7 +595,10 @@ pub fn transfer_many_observed(
         }
     }
     let live_tasks = states.iter().filter(|s| s.is_ok()).count();
-    generator.reserve_prefix_cache(live_tasks + 1);
+    // A task's calls branch after the shared S and G: p_rag (the RAG variants' Φc and Φp),
+    // G_t (Φts, decomposition) and C + P (a property variant's later stages, one branch per
+    // such variant); one cached prefix per branch per variant bounds them all.
+    generator.reserve_prefix_cache(live_tasks * (variants.len() + 1) + 1);
     let mut calls: Vec<CallRecord> = Vec::new();
 
     loop {
