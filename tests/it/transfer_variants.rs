@@ -5,7 +5,7 @@
 
 use crate::support::models::{llm, SMOLLM2};
 use crate::support::retrieval::databases;
-use retask::transfer::stages::Stage;
+use retask::transfer::stages::{is_free_text, Decision, Stage};
 use retask::transfer::{
     transfer_many, BatchOutcome, CallRecord, TransferOptions, TransferResult, TransferTask, Variant,
 };
@@ -148,12 +148,10 @@ fn identical_calls_are_computed_once_and_shared() {
     }
 }
 
-/// Known gap (issue 10): the first batch sends several calls of one task at once, and each
-/// computes the task's shared prefix itself, so about 43 % of prompt tokens come from the
-/// cache (7453 of 17277 on SmolLM2), not over half, and some calls of that batch reuse nothing. Fix: compute the shared prefix once before
-/// the batch. Run with `--ignored` to check.
+/// The first batch sends several calls of the task at once; the engine computes their
+/// shared prefix once before it (`Llm::generate_batch`), so every call after the first starts
+/// from the cache (before that fix: 7453 of 17277 prompt tokens reused on SmolLM2).
 #[test]
-#[ignore = "known gap: the first batch computes each task's shared prefix once per call"]
 fn every_later_call_and_over_half_of_all_prompt_tokens_come_from_the_prefix_cache() {
     let run = run();
     let reused: usize = run.calls.iter().map(|c| c.reused_prompt_tokens).sum();
@@ -198,6 +196,30 @@ fn later_calls_parse_and_refinement_rounds_are_traced() {
             "a rewrite shows the executor's findings"
         );
     }
+}
+
+/// A step text the model wrote holds no JSON or markup characters: SmolLM2 used to run a
+/// step's text on into the document's syntax (`"... (salt, pot)}}]} {"`) or copy a rewrite
+/// prompt's `[ids]` listing into it, until the schema's text pattern forbade them.
+#[test]
+fn written_step_texts_hold_no_json_characters() {
+    let run = run();
+    let mut texts = 0;
+    for (variant, result) in &run.results {
+        let sequences = std::iter::once(&result.target_sequence)
+            .chain(result.refinements.iter().map(|a| &a.target_sequence));
+        for step in sequences.flat_map(|s| s.steps.iter()) {
+            if matches!(step.decision, Decision::Modify | Decision::Add) {
+                texts += 1;
+                assert!(
+                    is_free_text(&step.text),
+                    "{variant}: step text {:?}",
+                    step.text
+                );
+            }
+        }
+    }
+    assert!(texts > 0, "no variant wrote a step text of its own");
 }
 
 #[test]

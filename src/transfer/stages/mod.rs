@@ -107,7 +107,54 @@ pub(crate) fn definition(schema: &Value, name: &str) -> Value {
         .unwrap_or_else(|| panic!("derived schema has no definition {name}"))
 }
 
-/// A string schema for a short free text.
+/// What a free text of a stage's answer may hold: a letter or digit first, then no JSON or
+/// markup characters (braces, brackets, quotes, backslash, `<`, `>`, `|`) and no control
+/// characters. Without it a small model tends to run a step's text on into the document's
+/// syntax (`"... (salt, pot)}}]} {"`) or copy the `[ids]` of the prompts' step listings.
+pub const FREE_TEXT_PATTERN: &str = r#"^[\p{L}\p{N}][^{}\[\]<>|"\\\p{Cc}]*$"#;
+
+/// A string schema for a short free text ([`FREE_TEXT_PATTERN`], `min..=max` characters).
 pub(crate) fn short_text(min: usize, max: usize) -> Value {
-    serde_json::json!({"type": "string", "minLength": min, "maxLength": max})
+    serde_json::json!({
+        "type": "string",
+        "minLength": min,
+        "maxLength": max,
+        "pattern": FREE_TEXT_PATTERN,
+    })
+}
+
+/// Whether `text` may be a free text of an answer ([`FREE_TEXT_PATTERN`]): the check the
+/// grammar makes, for texts that did not come through it.
+pub fn is_free_text(text: &str) -> bool {
+    let mut chars = text.chars();
+    chars
+        .next()
+        .is_some_and(|c| c.is_alphabetic() || c.is_numeric())
+        && chars.all(|c| !c.is_control() && !"{}[]<>|\"\\".contains(c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn free_texts_refuse_json_and_markup_characters_as_the_schema_does() {
+        let schema = short_text(3, 96);
+        let validator = jsonschema::validator_for(&schema).unwrap();
+        for (text, ok) in [
+            ("Fry the steak in the pot", true),
+            ("Heat oil (a little) in the pot, then add salt.", true),
+            ("Crème fraîche on the plate", true),
+            ("2 eggs into the bowl", true),
+            ("Cook the steak (salt, pot)}}]} {", false),
+            ("Cook the steak in the pot [stove, pot]", false),
+            ("Say \"done\"", false),
+            (" leading space", false),
+            ("a <b> tag", false),
+            ("line\nbreak", false),
+        ] {
+            assert_eq!(is_free_text(text), ok, "{text:?}");
+            assert_eq!(validator.is_valid(&Value::from(text)), ok, "{text:?}");
+        }
+    }
 }
