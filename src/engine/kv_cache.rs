@@ -178,18 +178,27 @@ impl KvCache {
     /// holds the window before `len`: then the whole cache is cleared and 0 is returned.
     pub fn truncate(&mut self, len: usize) -> usize {
         let len = len.min(self.len);
-        for layer in &self.layers {
-            if let Some(w) = layer.shape.window {
-                // Positions [self.len - slots, self.len) are held; `len` needs [len - w + 1, len).
-                let oldest_held = self.len.saturating_sub(layer.slots);
-                if len > 0 && (len + 1).saturating_sub(w) < oldest_held {
-                    self.len = 0;
-                    return 0;
-                }
-            }
+        if !self.can_keep(len) {
+            self.len = 0;
+            return 0;
         }
         self.len = len;
         len
+    }
+
+    /// Whether [`Self::truncate`] to `len` would keep `len` positions (or the current
+    /// length, if shorter): false when a sliding-window layer no longer holds the window
+    /// before `len`.
+    pub fn can_keep(&self, len: usize) -> bool {
+        let len = len.min(self.len);
+        self.layers.iter().all(|layer| match layer.shape.window {
+            // Positions [self.len - slots, self.len) are held; `len` needs [len - w + 1, len).
+            Some(w) => {
+                let oldest_held = self.len.saturating_sub(layer.slots);
+                len == 0 || (len + 1).saturating_sub(w) >= oldest_held
+            }
+            None => true,
+        })
     }
 
     /// Forgets everything.
@@ -428,12 +437,14 @@ mod tests {
         assert_eq!(c.len(), 300);
         // The ring holds [300 - slots, 300); a prefix whose window is inside it is kept.
         let keep = 300 - slots + 8;
+        assert!(c.can_keep(keep) && !c.can_keep(keep - 2));
         assert_eq!(c.truncate(keep), keep);
         assert_eq!(key(&c, 0, keep - 1), [(keep - 1) as f32, 0.0, 0.0, 1.0]);
         for _ in 0..30 {
             fill(&mut c, 3);
         }
         // Now the window before `keep` has been overwritten: the cache must start over.
+        assert!(!c.can_keep(keep));
         assert_eq!(c.truncate(keep), 0);
         assert!(c.is_empty());
     }

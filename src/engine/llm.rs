@@ -379,7 +379,9 @@ impl Llm {
         let cached = |prefixes: &[CachedPrefix], t: &[u32]| {
             prefixes
                 .iter()
-                .map(|p| common_prefix(&p.tokens, t))
+                .map(|p| (common_prefix(&p.tokens, t), p))
+                .filter(|(n, p)| p.cache.can_keep(*n))
+                .map(|(n, _)| n)
                 .max()
                 .unwrap_or(0)
         };
@@ -443,11 +445,14 @@ impl Llm {
     /// of one batch that share a prefix (the calls of one conversation) all start from it: a
     /// copy is a memory copy, recomputing the prefix a forward pass over it.
     pub(crate) fn checkout_cache(&mut self, tokens: &[u32]) -> (KvCache, usize) {
+        // Only an entry that still holds the window its shared part needs (a sliding-window
+        // layer forgets the start of a long sequence) can serve it.
         let best = self
             .prefixes
             .iter()
             .enumerate()
             .map(|(i, p)| (i, common_prefix(&p.tokens, tokens).min(tokens.len() - 1)))
+            .filter(|&(i, n)| self.prefixes[i].cache.can_keep(n))
             .max_by_key(|&(_, n)| n);
         if let Some((i, n)) = best.filter(|&(_, n)| n > 0) {
             self.clock += 1;
@@ -464,7 +469,7 @@ impl Llm {
 
     /// Stores a finished sequence's cache. When the store is full, the entry to drop is the
     /// least recently used one among those that share at least half of their tokens with
-    /// another entry (dropping it loses only its tail: the shared part stays reusable), or
+    /// another entry that can still serve them (dropping it loses only its tail: the shared part stays reusable), or
     /// plain least recently used when none does. So callers that interleave several
     /// conversations, each making many calls on one long prefix, keep every conversation's
     /// prefix as long as there is room for one entry per conversation.
@@ -479,12 +484,14 @@ impl Llm {
             last_used: self.clock,
         });
         while self.prefixes.len() > self.prefix_capacity {
+            // Redundant: another entry shares at least half of this one's tokens and can
+            // still serve them (with sliding windows, a long entry may not).
             let redundant = |i: usize| {
                 let own = &self.prefixes[i].tokens;
-                self.prefixes
-                    .iter()
-                    .enumerate()
-                    .any(|(j, p)| j != i && 2 * common_prefix(own, &p.tokens) >= own.len())
+                self.prefixes.iter().enumerate().any(|(j, p)| {
+                    let shared = common_prefix(own, &p.tokens);
+                    j != i && 2 * shared >= own.len() && p.cache.can_keep(shared)
+                })
             };
             let candidates: Vec<usize> =
                 (0..self.prefixes.len()).filter(|&i| redundant(i)).collect();
