@@ -8,8 +8,8 @@
 //! `RETASK_BENCH_PAIRS` (default 3) sets how many evaluation pairs run, taken evenly over the
 //! 600; `RETASK_BENCH_THREADS` (default 2) the thread count; `RETASK_BENCH_MODEL` the model.
 
-use retask::backend::{self, ModelSpec};
-use retask::data::Dataset;
+mod common;
+
 use retask::engine::Llm;
 use retask::transfer::{transfer_many, TransferOptions, TransferResult, TransferTask, Variant};
 use std::time::Instant;
@@ -75,20 +75,8 @@ fn main() {
     let threads = env_usize("RETASK_BENCH_THREADS", 2);
     let model = std::env::var("RETASK_BENCH_MODEL")
         .unwrap_or_else(|_| retask::store::DEFAULT_LLM.to_owned());
-    let spec = ModelSpec {
-        threads: Some(threads),
-        ..ModelSpec::new(model.clone())
-    };
-    let mut llm: Llm = backend::load_llm(&spec).expect("the model loads");
-    let dataset = Dataset::load_default().expect("the committed dataset");
-    let (databases, _) = backend::open_retrieval(
-        retask::store::DEFAULT_EMBEDDER,
-        None,
-        &dataset,
-        threads,
-        &mut |_| {},
-    )
-    .expect("the retrieval databases");
+    let mut llm: Llm = common::model(&model, threads);
+    let (dataset, databases) = common::dataset_and_databases(threads);
     let step = (dataset.pairs.len() / pairs).max(1);
     let tasks: Vec<TransferTask> = dataset
         .pairs

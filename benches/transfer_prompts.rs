@@ -10,8 +10,8 @@
 //!
 //! `cargo bench --bench transfer_prompts` (no generation; a few seconds of embedding).
 
-use retask::backend::{self, ModelSpec};
-use retask::data::Dataset;
+mod common;
+
 use retask::engine::{Llm, Prompt};
 use retask::transfer::context::{Guidance, PairContext, StageCall};
 use retask::transfer::rag::{self, RetrievalOptions};
@@ -48,26 +48,19 @@ fn calls(ctx: &PairContext) -> Vec<(&'static str, StageCall)> {
             .cloned()
             .unwrap_or_else(|| "x".into())
     };
-    let p = CoreProperty {
+    // A frying property whose vessel, main ingredient and seasoning are objects of a scene.
+    let property = |object: &dyn Fn(usize) -> String| CoreProperty {
         verb: vec![
             entry("cooking method", ValueKind::Concept, "frying"),
-            entry("cooking vessel", ValueKind::Object, &g(0)),
+            entry("cooking vessel", ValueKind::Object, &object(0)),
         ],
         noun: vec![
-            entry("main ingredient", ValueKind::Object, &g(1)),
-            entry("seasoning", ValueKind::Object, &g(2)),
+            entry("main ingredient", ValueKind::Object, &object(1)),
+            entry("seasoning", ValueKind::Object, &object(2)),
         ],
     };
-    let p_t = CoreProperty {
-        verb: vec![
-            entry("cooking method", ValueKind::Concept, "frying"),
-            entry("cooking vessel", ValueKind::Object, &gt(0)),
-        ],
-        noun: vec![
-            entry("main ingredient", ValueKind::Object, &gt(1)),
-            entry("seasoning", ValueKind::Object, &gt(2)),
-        ],
-    };
+    let p = property(&g);
+    let p_t = property(&gt);
     let full = Guidance {
         core_activity: Some(&c),
         core_property: Some(&p),
@@ -105,24 +98,10 @@ struct Sizes {
 
 fn main() {
     let threads = 2;
-    let dataset = Dataset::load_default().expect("the committed dataset");
-    let (databases, _) = backend::open_retrieval(
-        retask::store::DEFAULT_EMBEDDER,
-        None,
-        &dataset,
-        threads,
-        &mut |_| {},
-    )
-    .expect("the retrieval databases");
+    let (dataset, databases) = common::dataset_and_databases(threads);
     let models: Vec<Llm> = ["smollm2-135m-instruct", "gemma3-270m"]
         .into_iter()
-        .map(|id| {
-            backend::load_llm(&ModelSpec {
-                threads: Some(threads),
-                ..ModelSpec::new(id)
-            })
-            .expect("the model loads")
-        })
+        .map(|id| common::model(id, threads))
         .collect();
     let options = RetrievalOptions::default();
     let count = |text: &str| {

@@ -106,3 +106,34 @@ pub fn read_json_schema(path: &Path) -> anyhow::Result<serde_json::Value> {
         )
     })
 }
+
+/// The retrieval databases of `embedder` for `dataset` ([`retask::backend::open_retrieval`]:
+/// loaded, or built on first use), with a progress bar while they are built.
+pub fn open_databases(
+    embedder: &str,
+    home: Option<&Path>,
+    dataset: &retask::data::Dataset,
+    threads: usize,
+) -> anyhow::Result<retask::retrieval::RetrievalDatabases> {
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "building the retrieval databases: {msg:>9} [{bar:30}] {pos}/{len}",
+        )?
+        .progress_chars("=> "),
+    );
+    let (databases, _) = retask::backend::open_retrieval(
+        embedder,
+        home,
+        dataset,
+        threads,
+        &mut |p: retask::retrieval::BuildProgress| {
+            bar.set_message(p.database.as_str());
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+        },
+    )
+    .context("cannot open the retrieval databases")?;
+    bar.finish_and_clear();
+    Ok(databases)
+}

@@ -1,16 +1,14 @@
 //! `retask eval`: a thin shell over [`retask::eval`].
 
-use super::common::{DataArgs, ModelArgs};
+use super::common::{open_databases, DataArgs, ModelArgs};
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::backend::{self, ModelSpec};
-use retask::data::Dataset;
 use retask::engine::{SamplingOptions, TextGenerator};
 use retask::eval::runner::read_pair_list;
 use retask::eval::{
     self, EvalConfig, ModelIdentity, Models, Progress, RunInfo, Selection, Shard, System,
 };
-use retask::retrieval::{BuildProgress, RetrievalDatabases};
 use retask::store::DEFAULT_EMBEDDER;
 use retask::transfer::pipeline::TransferOptions;
 use retask::transfer::rag::RetrievalOptions;
@@ -162,34 +160,6 @@ fn load(spec: &ModelSpec) -> anyhow::Result<(Box<dyn TextGenerator>, ModelIdenti
     Ok((generator, ModelIdentity { id, sha256 }))
 }
 
-fn open_databases(
-    args: &RunArgs,
-    dataset: &Dataset,
-    threads: usize,
-) -> anyhow::Result<RetrievalDatabases> {
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "building the retrieval databases: {msg:>9} [{bar:30}] {pos}/{len}",
-        )?
-        .progress_chars("=> "),
-    );
-    let (databases, _) = backend::open_retrieval(
-        &args.embedder,
-        args.model.store.home.as_deref(),
-        dataset,
-        threads,
-        &mut |p: BuildProgress| {
-            bar.set_message(p.database.as_str());
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-        },
-    )
-    .context("cannot open the retrieval databases")?;
-    bar.finish_and_clear();
-    Ok(databases)
-}
-
 fn run_eval(args: RunArgs) -> anyhow::Result<()> {
     let systems = parse_systems(&args.variants)?;
     let dataset = args.data.load()?;
@@ -215,7 +185,12 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
         .iter()
         .any(|s| s.variant().is_some_and(|v| v.uses_retrieval()))
     {
-        Some(open_databases(&args, &dataset, threads)?)
+        Some(open_databases(
+            &args.embedder,
+            args.model.store.home.as_deref(),
+            &dataset,
+            threads,
+        )?)
     } else {
         None
     };

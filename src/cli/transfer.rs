@@ -1,12 +1,10 @@
 //! `retask transfer`: a thin shell over [`retask::transfer::transfer_many`].
 
-use super::common::{DataArgs, ModelArgs};
+use super::common::{open_databases, DataArgs, ModelArgs};
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::backend;
-use retask::data::Dataset;
 use retask::engine::{SamplingOptions, TextGenerator};
-use retask::retrieval::{BuildProgress, RetrievalDatabases};
 use retask::store::DEFAULT_EMBEDDER;
 use retask::transfer::display::render_text;
 use retask::transfer::rag::RetrievalOptions;
@@ -120,7 +118,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Some(d) => d,
             None => args.data.load()?,
         };
-        Some(open_databases(&args, &data)?)
+        Some(open_databases(
+            &args.embedder,
+            args.model.store.home.as_deref(),
+            &data,
+            args.model.spec().thread_count(),
+        )?)
     } else {
         None
     };
@@ -212,29 +215,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("{failed} variant(s) failed");
     }
     Ok(())
-}
-
-/// The retrieval databases of the chosen embedder, built on first use with a progress bar.
-fn open_databases(args: &Args, dataset: &Dataset) -> anyhow::Result<RetrievalDatabases> {
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "building the retrieval databases: {msg:>9} [{bar:30}] {pos}/{len}",
-        )?
-        .progress_chars("=> "),
-    );
-    let (databases, _) = backend::open_retrieval(
-        &args.embedder,
-        args.model.store.home.as_deref(),
-        dataset,
-        args.model.spec().thread_count(),
-        &mut |p: BuildProgress| {
-            bar.set_message(p.database.as_str());
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-        },
-    )
-    .context("cannot open the retrieval databases")?;
-    bar.finish_and_clear();
-    Ok(databases)
 }

@@ -144,6 +144,15 @@ pub struct Edge {
 }
 
 impl Edge {
+    /// `from relation to`.
+    pub fn new(from: impl Into<String>, relation: Relation, to: impl Into<String>) -> Edge {
+        Edge {
+            from: from.into(),
+            relation,
+            to: to.into(),
+        }
+    }
+
     /// The node this edge places: `from` for `in`/`on`, `to` for `holds`.
     pub fn placed(&self) -> &str {
         match self.relation {

@@ -35,6 +35,21 @@ pub struct SceneNode {
     pub final_state: Option<String>,
 }
 
+impl SceneNode {
+    /// An object known only by its id, as a hand-written scene may give it: named after the
+    /// id (`frying_pan` is "frying pan"), category and states unknown.
+    pub fn from_id(id: impl Into<String>) -> SceneNode {
+        let id = id.into();
+        SceneNode {
+            name: id.replace('_', " "),
+            id,
+            category: None,
+            initial_state: None,
+            final_state: None,
+        }
+    }
+}
+
 /// A scene graph: objects and their placements.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -222,21 +237,11 @@ mod tests {
     use crate::data::scene::Relation;
 
     fn node(id: &str) -> SceneNode {
-        SceneNode {
-            id: id.into(),
-            name: id.replace('_', " "),
-            category: None,
-            initial_state: None,
-            final_state: None,
-        }
+        SceneNode::from_id(id)
     }
 
     fn edge(from: &str, relation: Relation, to: &str) -> Edge {
-        Edge {
-            from: from.into(),
-            relation,
-            to: to.into(),
-        }
+        Edge::new(from, relation, to)
     }
 
     #[test]

@@ -193,13 +193,7 @@ mod tests {
     use crate::transfer::scene::SceneNode;
 
     fn node(id: &str) -> SceneNode {
-        SceneNode {
-            id: id.into(),
-            name: id.into(),
-            category: None,
-            initial_state: None,
-            final_state: None,
-        }
+        SceneNode::from_id(id)
     }
 
     fn task() -> TransferTask {

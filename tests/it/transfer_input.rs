@@ -11,21 +11,11 @@ use retask::transfer::{transfer, Scene, SceneNode, TransferError, TransferOption
 use std::process::Command;
 
 fn node(id: &str) -> SceneNode {
-    SceneNode {
-        id: id.into(),
-        name: id.replace('_', " "),
-        category: None,
-        initial_state: None,
-        final_state: None,
-    }
+    SceneNode::from_id(id)
 }
 
 fn edge(from: &str, relation: Relation, to: &str) -> Edge {
-    Edge {
-        from: from.into(),
-        relation,
-        to: to.into(),
-    }
+    Edge::new(from, relation, to)
 }
 
 fn good_task() -> TransferTask {
