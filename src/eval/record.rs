@@ -306,14 +306,18 @@ impl EvalRecord {
         }
     }
 
-    /// The record without its timings: what must be identical between runs.
-    pub fn without_timings(&self) -> EvalRecord {
+    /// The record without what depends on how the run was scheduled rather than on what it
+    /// computed: timings, and how many prompt tokens came from the prefix cache (which varies
+    /// with the batch size and with what ran before). The rest must be identical between runs
+    /// of the same command, model file and seed.
+    pub fn reproducible_part(&self) -> EvalRecord {
         let mut r = self.clone();
         r.seconds = Timings::default();
         if let Some(t) = r.transfer.as_mut() {
             for c in &mut t.calls {
                 c.prompt_seconds = 0.0;
                 c.decode_seconds = 0.0;
+                c.reused_prompt_tokens = 0;
             }
             t.retrieval_seconds = 0.0;
             t.executor_seconds = 0.0;

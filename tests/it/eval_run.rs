@@ -1,7 +1,10 @@
-//! A real small evaluation (SmolLM2, the five variants and the rule baseline, real retrieval
-//! databases): summary tables, figure and summary.json agree with results.jsonl; a run killed
-//! with SIGKILL and resumed gives the same records as an uninterrupted one; shards merged
-//! equal one run.
+//! A real small evaluation (SmolLM2; a plain and a retrieval variant and the rule baseline, on
+//! three pairs that fall in the three inclusion ranges; real retrieval databases): summary
+//! tables, figure and summary.json agree with results.jsonl; a run killed with SIGKILL and
+//! resumed gives the same records as an uninterrupted one; shards merged equal one run.
+//!
+//! The run is kept small because CI runs it on two cores: each LLM record is a whole transfer
+//! (about ten model calls). The report's browser test (`report_run`) reads the same run.
 
 use crate::support::models::{llm, model_path, SMOLLM2};
 use crate::support::retrieval::databases;
@@ -17,8 +20,26 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-/// Pairs of the small run: one source video at its six inclusion levels.
-const LIMIT: usize = 6;
+/// Pairs of the small run: a three-step source video whose pairs are all feasible, at
+/// inclusion 0, 1/3 and 1 (one pair per inclusion range of the success table).
+const PAIRS: [&str; 3] = [
+    "74e37c3b-9b5d-41ef-a806-61000cb6857c@000",
+    "74e37c3b-9b5d-41ef-a806-61000cb6857c@020",
+    "74e37c3b-9b5d-41ef-a806-61000cb6857c@100",
+];
+
+/// The systems of the small run: one variant without retrieval, one with, and the baseline.
+const SYSTEMS: [System; 3] = [System::Direct, System::PropertyRag, System::RuleBaseline];
+
+/// The same run through the binary, as `retask eval` is given it.
+const CLI_VARIANTS: &str = "direct,property-rag,rule-baseline";
+
+/// A `--pairs` file naming [`PAIRS`].
+fn pairs_file(dir: &Path) -> std::path::PathBuf {
+    let path = dir.join("pairs.txt");
+    std::fs::write(&path, PAIRS.join("\n") + "\n").unwrap();
+    path
+}
 
 fn dataset() -> &'static Dataset {
     static DATA: OnceLock<Dataset> = OnceLock::new();
@@ -64,15 +85,15 @@ fn run_info(identity: &ModelIdentity, systems: Vec<System>, pairs: usize) -> Run
     }
 }
 
-struct SmallRun {
-    dir: tempfile::TempDir,
-    identity: ModelIdentity,
-    records: Vec<EvalRecord>,
-    summary: Summary,
+pub struct SmallRun {
+    pub dir: tempfile::TempDir,
+    pub identity: ModelIdentity,
+    pub records: Vec<EvalRecord>,
+    pub summary: Summary,
 }
 
-/// The small run, in process, once.
-fn small_run() -> &'static SmallRun {
+/// The small run, in process, once per test process.
+pub fn small_run() -> &'static SmallRun {
     static RUN: OnceLock<SmallRun> = OnceLock::new();
     RUN.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
@@ -80,11 +101,12 @@ fn small_run() -> &'static SmallRun {
             id: SMOLLM2.into(),
             sha256: eval::sha256_file(&model_path(SMOLLM2)).unwrap(),
         };
+        let list = pairs_file(dir.path());
         let selection = Selection {
-            limit: Some(LIMIT),
+            pairs: Some((list, PAIRS.iter().map(|p| p.to_string()).collect())),
             ..Selection::default()
         };
-        let config = config(dir.path(), System::ALL.to_vec(), selection);
+        let config = config(dir.path(), SYSTEMS.to_vec(), selection);
         let mut model = llm(SMOLLM2);
         let mut calls = 0;
         let outcome = eval::run(
@@ -98,9 +120,9 @@ fn small_run() -> &'static SmallRun {
             &mut |_| calls += 1,
         )
         .unwrap();
-        assert_eq!(outcome.made, LIMIT * System::ALL.len());
+        assert_eq!(outcome.made, PAIRS.len() * SYSTEMS.len());
         assert_eq!(calls, outcome.made + 1, "progress after every record");
-        let info = run_info(&identity, System::ALL.to_vec(), LIMIT);
+        let info = run_info(&identity, SYSTEMS.to_vec(), PAIRS.len());
         let summary = eval::write_summary(dir.path(), &info, None).unwrap();
         let (records, torn) = read_records(&dir.path().join(RESULTS_FILE)).unwrap();
         assert!(torn.is_none());
@@ -116,7 +138,7 @@ fn small_run() -> &'static SmallRun {
 #[test]
 fn the_summary_tables_and_figure_agree_with_the_records() {
     let run = small_run();
-    assert_eq!(run.records.len(), LIMIT * System::ALL.len());
+    assert_eq!(run.records.len(), PAIRS.len() * SYSTEMS.len());
     for filter in [Filter::Requirements, Filter::Predicted] {
         let table = run
             .summary
@@ -176,7 +198,7 @@ fn the_summary_tables_and_figure_agree_with_the_records() {
     let parsed: Summary = serde_json::from_str(&text).unwrap();
     assert_eq!(&parsed, &run.summary);
     let md = std::fs::read_to_string(run.dir.path().join(eval::SUMMARY_MD)).unwrap();
-    for system in System::ALL {
+    for system in SYSTEMS {
         assert!(
             md.contains(system.label()),
             "{} missing from summary.md",
@@ -203,15 +225,20 @@ fn the_summary_tables_and_figure_agree_with_the_records() {
 fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
     let run = small_run();
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().to_str().unwrap().to_owned();
+    let out = dir.path().join("out").to_str().unwrap().to_owned();
+    let list = pairs_file(dir.path());
     let args = [
         "eval",
         "--model",
         SMOLLM2,
-        "--limit",
-        "6",
+        "--variants",
+        CLI_VARIANTS,
+        "--pairs",
+        list.to_str().unwrap(),
+        // One pair a batch: its records reach the disk before the next pair starts, so there
+        // is a moment to kill it in; and the records must not depend on the batch size.
         "--batch",
-        "3",
+        "1",
         "--rounds",
         "1",
         "--threads",
@@ -219,7 +246,7 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
         "--out",
         &out,
     ];
-    let results = dir.path().join(RESULTS_FILE);
+    let results = Path::new(&out).join(RESULTS_FILE);
     let mut child = Command::new(env!("CARGO_BIN_EXE_retask"))
         .args(args)
         .stdout(std::process::Stdio::null())
@@ -259,9 +286,9 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
     expected.sort_by(|a, b| a.key.cmp(&b.key));
     assert_eq!(resumed.len(), expected.len(), "nothing lost or duplicated");
     for (a, b) in resumed.iter().zip(&expected) {
-        assert_eq!(a.without_timings(), b.without_timings(), "{:?}", a.key);
+        assert_eq!(a.reproducible_part(), b.reproducible_part(), "{:?}", a.key);
     }
-    let info = eval::read_run(dir.path()).unwrap().unwrap();
+    let info = eval::read_run(Path::new(&out)).unwrap().unwrap();
     assert_eq!(info.model_sha256, run.identity.sha256);
 }
 
@@ -369,7 +396,7 @@ fn a_torn_last_line_is_cut_off_and_redone() {
         read_records(&dir.path().join("full.jsonl")).unwrap()
     };
     let strip = |rs: Vec<EvalRecord>| {
-        let mut v: Vec<EvalRecord> = rs.into_iter().map(|r| r.without_timings()).collect();
+        let mut v: Vec<EvalRecord> = rs.into_iter().map(|r| r.reproducible_part()).collect();
         v.sort_by(|a, b| a.key.cmp(&b.key));
         v
     };

@@ -1,5 +1,5 @@
-//! The run page of a small real evaluation in headless Chromium: `retask eval` on the default
-//! model, then `retask report`; the tables say what `summary.json` and `summary.md` say,
+//! The run page of a small real evaluation in headless Chromium: `eval_run`'s run on the
+//! default model, then `retask report`; the tables say what `summary.json` and `summary.md` say,
 //! filtering to failures shows only failures, Enter opens a transfer and its plan steps to the
 //! end (the checks of `report_browser`).
 
@@ -9,7 +9,6 @@ use retask::eval::record::EvalRecord;
 use retask::eval::summary::{Summary, RANGES};
 use retask::transfer::TransferTask;
 use serde_json::json;
-use std::path::Path;
 use std::process::Command;
 
 /// The text of every visible list row's result cell.
@@ -121,36 +120,15 @@ fn page_index(browser: &mut Browser, record: &EvalRecord) -> usize {
         .unwrap_or_else(|| panic!("record {:?} is not in the list", record.key))
 }
 
-/// A tiny real evaluation: two pairs, two LLM variants and the rule baseline, on the default
-/// model, through the `retask eval` binary.
-fn small_run(dir: &Path) {
-    let out = Command::new(env!("CARGO_BIN_EXE_retask"))
-        .args([
-            "eval",
-            "--variants",
-            "direct,property,rule-baseline",
-            "--limit",
-            "2",
-        ])
-        .args(["--threads", "2", "--out"])
-        .arg(dir)
-        .output()
-        .expect("retask eval runs");
-    assert!(
-        out.status.success(),
-        "retask eval failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 #[test]
 fn a_report_of_a_real_run_works_in_chromium() {
     let Some(mut browser) = Browser::launch(1280, 900) else {
         return;
     };
-    let run = tempfile::tempdir().unwrap();
-    small_run(run.path());
-    let page = run.path().join("report.html");
+    // The small evaluation of `eval_run` (made once per test process), through `retask report`.
+    let run = &crate::eval_run::small_run().dir;
+    let pages = tempfile::tempdir().unwrap();
+    let page = pages.path().join("report.html");
     let out = Command::new(env!("CARGO_BIN_EXE_retask"))
         .arg("report")
         .arg(run.path())
