@@ -313,6 +313,7 @@ impl EvalRecord {
     pub fn reproducible_part(&self) -> EvalRecord {
         let mut r = self.clone();
         r.seconds = Timings::default();
+        r.tokens.reused = 0;
         if let Some(t) = r.transfer.as_mut() {
             for c in &mut t.calls {
                 c.prompt_seconds = 0.0;

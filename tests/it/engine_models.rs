@@ -278,52 +278,6 @@ fn mean_nll(logits_for_prefix: impl Fn(&[u32]) -> Vec<f32>, tokens: &[u32]) -> f
 }
 
 #[test]
-fn gemma3_differs_from_candle_transformers_only_by_its_activation() {
-    // candle-transformers 0.11's quantized_gemma3 gates the MLP with SiLU; Gemma (Hugging Face
-    // `hidden_activation = gelu_pytorch_tanh`, llama.cpp) uses tanh-GELU. So the logits cannot
-    // match to 1e-4. Two checks instead: the reference disagrees with us by a lot (so this is
-    // not noise), and our GELU model explains real English text better than the reference.
-    let llm = gemma3();
-    let path = model_path(GEMMA3);
-    let reference = std::sync::Mutex::new({
-        let mut file = std::fs::File::open(&path).unwrap();
-        let content = candle_core::quantized::gguf_file::Content::read(&mut file).unwrap();
-        candle_transformers::models::quantized_gemma3::ModelWeights::from_gguf(
-            content,
-            &mut file,
-            &Device::Cpu,
-        )
-        .unwrap()
-    });
-    let theirs = |t: &[u32]| -> Vec<f32> {
-        reference
-            .lock()
-            .unwrap()
-            .forward(
-                &Tensor::new(t, &Device::Cpu).unwrap().unsqueeze(0).unwrap(),
-                0,
-            )
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
-    };
-    let text = "To make a cup of tea, boil water in a kettle, put a tea bag in a mug, and pour the hot water over it.";
-    let tokens = llm.prompt_tokens(&Prompt::Raw(text.into())).unwrap();
-    let ours_nll = mean_nll(|p| last_logits(&llm, p), &tokens);
-    let theirs_nll = mean_nll(theirs, &tokens);
-    assert!(
-        ours_nll < theirs_nll,
-        "ours {ours_nll:.3} nats/token vs candle-transformers {theirs_nll:.3}"
-    );
-    assert!(
-        ours_nll < 3.5,
-        "a 270M model should predict this sentence well, got {ours_nll:.3} nats/token"
-    );
-}
-
-#[test]
 fn prefix_reuse_skips_the_shared_prompt_and_keeps_the_answer() {
     let mut llm = smollm2();
     llm.clear_prefix_cache();

@@ -1,0 +1,131 @@
+#!/usr/bin/env python3
+"""Writes a next-token reference fixture for a GGUF model, computed by llama.cpp.
+
+    scripts/llama-cpp-reference.py --server PATH/llama-server --model FILE.gguf --out FILE.json
+
+llama.cpp is the reference implementation of the GGUF formats and of these models' forward
+passes (candle-transformers' Gemma 3, for one, gates its MLP with the wrong activation). The
+script starts llama-server on 127.0.0.1 with the model, tokenizes each text with llama.cpp's own
+tokenizer (BOS added as the model's metadata says), and for every prefix of each text asks for
+one greedy token with `n_probs`: the server answers with the top-N tokens of a plain softmax of
+the raw logits at the prefix's last position, independent of any sampler. The fixture holds the
+tokens and, per position, those ids with their log-probabilities; tests/it/engine_reference.rs
+compares our forward pass with it.
+
+Standard library only. `scripts/llama-cpp.sh llama-server` builds the server.
+"""
+
+import argparse
+import hashlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+TEXTS = [
+    "To make a cup of tea, boil water in a kettle, put a tea bag in a mug, and pour the hot "
+    "water over it.",
+    "Chop the onions on the cutting board, then fry them in the pan with a little oil until "
+    "they are golden.",
+]
+TOP = 10
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def post(base, path, body):
+    req = urllib.request.Request(
+        base + path,
+        data=json.dumps(body).encode(),
+        headers={"Content-Type": "application/json"},
+    )
+    with urllib.request.urlopen(req, timeout=120) as r:
+        return json.load(r)
+
+
+def wait_healthy(base, proc):
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            sys.exit(f"llama-server exited with {proc.returncode} before it was ready")
+        try:
+            with urllib.request.urlopen(base + "/health", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.3)
+    sys.exit("llama-server did not become healthy within 120 s")
+
+
+def sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--server", required=True, help="llama-server binary")
+    ap.add_argument("--model", required=True, help="GGUF file")
+    ap.add_argument("--out", required=True, help="fixture to write (JSON)")
+    args = ap.parse_args()
+
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        [args.server, "-m", args.model, "--host", "127.0.0.1", "--port", str(port),
+         "-c", "512", "-np", "1", "-t", str(os.cpu_count() or 2), "--no-warmup"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        wait_healthy(base, proc)
+        cases = []
+        for text in TEXTS:
+            tokens = post(base, "/tokenize", {"content": text, "add_special": True})["tokens"]
+            positions = []
+            for k in range(1, len(tokens)):
+                reply = post(base, "/completion", {
+                    "prompt": tokens[:k],
+                    "n_predict": 1,
+                    "n_probs": TOP,
+                    "temperature": 0,
+                    "cache_prompt": True,
+                    "post_sampling_probs": False,
+                })
+                top = reply["completion_probabilities"][0]["top_logprobs"]
+                positions.append({
+                    "ids": [t["id"] for t in top],
+                    "logprobs": [t["logprob"] for t in top],
+                })
+            cases.append({"text": text, "tokens": tokens, "next": positions})
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+    fixture = {
+        "about": "next-token top-10 log-probabilities (softmax of raw logits) from llama.cpp's "
+                 "llama-server, by scripts/llama-cpp-reference.py",
+        "model_file": os.path.basename(args.model),
+        "model_sha256": sha256(args.model),
+        "llama_cpp": "llama-cpp-python 0.3.36 sdist (ggml-org/llama.cpp@0c1e57098), CPU build",
+        "cases": cases,
+    }
+    with open(args.out, "w") as f:
+        json.dump(fixture, f, indent=1)
+        f.write("\n")
+    print(f"wrote {args.out}: {sum(len(c['next']) for c in cases)} positions")
+
+
+if __name__ == "__main__":
+    main()
