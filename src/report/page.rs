@@ -1,11 +1,14 @@
 //! One self-contained HTML page: the template (`assets/page.html`), the stylesheet and the
 //! script inlined, and the data as JSON in `<script type="application/json">` elements (one
-//! for the page, one per transfer, parsed only when that transfer is opened).
+//! for the page, one per transfer, parsed only when that transfer is opened, and one per
+//! piece of data several transfers share: see [`SharedData`]).
 
 use super::view::TransferView;
 use super::ReportError;
 use minijinja::{context, Environment, Value};
 use serde::Serialize;
+use serde_json::{Map, Value as Json};
+use std::collections::HashMap;
 
 const TEMPLATE: &str = include_str!("assets/page.html");
 const CSS: &str = include_str!("assets/report.css");
@@ -137,11 +140,17 @@ impl Page {
             title: &self.title,
             rows: &self.rows,
         })?;
+        let mut shared = SharedData::default();
         let transfers = self
             .transfers
             .iter()
-            .map(|t| script_json(t).map(Value::from_safe_string))
+            .map(|t| shared.transfer_json(t).map(Value::from_safe_string))
             .collect::<Result<Vec<_>, _>>()?;
+        let shared: Vec<Value> = shared
+            .items
+            .into_iter()
+            .map(Value::from_safe_string)
+            .collect();
         let mut env = Environment::new();
         env.add_template("page.html", TEMPLATE)
             .map_err(|e| ReportError::Render(e.to_string()))?;
@@ -162,11 +171,150 @@ impl Page {
                 error_kinds => self.error_kinds,
                 data => Value::from_safe_string(data),
                 transfers,
+                shared,
                 css => Value::from_safe_string(CSS.to_owned()),
                 js => Value::from_safe_string(JS.to_owned()),
             })
             .map_err(|e| ReportError::Render(format!("{e:#}")))
     }
+}
+
+/// What transfers share, stored once: the scene graphs without their marks (every variant of
+/// a pair has the same two scenes, and the pairs of one source video the same source scene).
+/// A transfer's JSON names a scene by its index (`{"shared": k, "marks": ...}`, element
+/// `s-<k>`) and keeps only its own marks. The world before the first step is the target scene
+/// as the executor sees it, so it is written as what differs from that scene
+/// (`{"from_scene": true, "open", "on", "objects", "drop", "agent"}`, see [`world_delta`]);
+/// the script puts it all back together when the transfer is opened.
+#[derive(Default)]
+struct SharedData {
+    index: HashMap<String, usize>,
+    items: Vec<String>,
+}
+
+impl SharedData {
+    fn share(&mut self, value: &Json) -> Result<Json, ReportError> {
+        let text = script_json(value)?;
+        let next = self.items.len();
+        let k = *self.index.entry(text.clone()).or_insert(next);
+        if k == next {
+            self.items.push(text);
+        }
+        Ok(serde_json::json!({ "shared": k }))
+    }
+
+    /// A scene view as `{"shared": k, "marks": {id: {mark, note}}}`; returns the objects
+    /// without marks (what `s-<k>` holds).
+    fn scene(&mut self, scene: &mut Json) -> Result<Vec<Json>, ReportError> {
+        let mut marks = Map::new();
+        let mut objects = match scene.get_mut("objects").map(Json::take) {
+            Some(Json::Array(objects)) => objects,
+            _ => Vec::new(),
+        };
+        for object in &mut objects {
+            let Some(fields) = object.as_object_mut() else {
+                continue;
+            };
+            let mut own = Map::new();
+            for key in ["mark", "note"] {
+                match fields.remove(key) {
+                    Some(Json::Null) | None => {}
+                    Some(v) => {
+                        own.insert(key.to_owned(), v);
+                    }
+                }
+            }
+            // Absent and null read the same to the script.
+            fields.retain(|_, v| !v.is_null());
+            if let (false, Some(Json::String(id))) = (own.is_empty(), fields.get("id")) {
+                marks.insert(id.clone(), Json::Object(own));
+            }
+        }
+        let objects = Json::Array(objects);
+        let mut shared = self.share(&objects)?;
+        shared["marks"] = Json::Object(marks);
+        *scene = shared;
+        match objects {
+            Json::Array(objects) => Ok(objects),
+            _ => Ok(Vec::new()),
+        }
+    }
+
+    /// One transfer's JSON with its shared parts replaced by references.
+    fn transfer_json(&mut self, view: &TransferView) -> Result<String, ReportError> {
+        let mut value =
+            serde_json::to_value(view).map_err(|e| ReportError::Render(e.to_string()))?;
+        if let Some(scene) = value.get_mut("source_scene") {
+            self.scene(scene)?;
+        }
+        let target = match value.get_mut("target_scene") {
+            Some(scene) => self.scene(scene)?,
+            None => Vec::new(),
+        };
+        if let Some(initial) = value.get_mut("plan").and_then(|p| p.get_mut("initial")) {
+            if let Some(delta) = world_delta(initial, &target) {
+                *initial = delta;
+            }
+        }
+        script_json(&value)
+    }
+}
+
+/// The executor's world before the first step as what differs from the target scene's
+/// objects (`scene`, as the view serialises them): the world the script rebuilds from the
+/// scene (each object once, first of an id wins: `name`, `origin: scene`, `place` from
+/// `carrier` and `relation`, `states` from `state`) is overridden by `objects`, loses `drop`,
+/// and gets the `open` and `on` flags. `None` when `world` is not a world.
+fn world_delta(world: &Json, scene: &[Json]) -> Option<Json> {
+    let objects = world.get("objects")?.as_object()?;
+    let mut rebuilt = Map::new();
+    for o in scene {
+        let Some(id) = o.get("id").and_then(Json::as_str) else {
+            continue;
+        };
+        if rebuilt.contains_key(id) {
+            continue;
+        }
+        let place = match (
+            o.get("carrier").and_then(Json::as_str),
+            o.get("relation").and_then(Json::as_str),
+        ) {
+            (Some(carrier), Some(relation)) => serde_json::json!({ relation: carrier }),
+            _ => Json::from("free"),
+        };
+        let mut w = serde_json::json!({"name": o.get("name"), "origin": "scene", "place": place});
+        if let Some(state) = o.get("state") {
+            w["states"] = serde_json::json!([state]);
+        }
+        rebuilt.insert(id.to_owned(), w);
+    }
+    let (mut open, mut on, mut own) = (Map::new(), Map::new(), Map::new());
+    for (id, object) in objects {
+        let mut object = object.clone();
+        if let Some(fields) = object.as_object_mut() {
+            if let Some(v) = fields.remove("open") {
+                open.insert(id.clone(), v);
+            }
+            if let Some(v) = fields.remove("on") {
+                on.insert(id.clone(), v);
+            }
+        }
+        if rebuilt.get(id) != Some(&object) {
+            own.insert(id.clone(), object);
+        }
+    }
+    let drop: Vec<&String> = rebuilt
+        .keys()
+        .filter(|id| !objects.contains_key(*id))
+        .collect();
+    Some(serde_json::json!({
+        "from_scene": true,
+        "open": open,
+        "on": on,
+        "objects": own,
+        "drop": drop,
+        "agent": world.get("agent"),
+    }))
 }
 
 /// One line of a figure.
@@ -322,6 +470,63 @@ mod tests {
         assert!(!text.contains('<') && !text.contains('>') && !text.contains('&'));
         let back: serde_json::Value = serde_json::from_str(&text).unwrap();
         assert_eq!(back["s"], "</script><!-- & >");
+    }
+
+    #[test]
+    fn shared_data_is_stored_once_and_marks_stay_with_their_transfer() {
+        let mut shared = SharedData::default();
+        let scene = |mark: Json| {
+            serde_json::json!({"objects": [
+                {"id": "pan", "name": "pan", "carrier": null, "mark": mark, "note": null},
+                {"id": "egg", "name": "egg", "carrier": "pan", "mark": null, "note": null}
+            ]})
+        };
+        let mut a = scene(Json::Null);
+        let mut b = scene(serde_json::json!("missing"));
+        shared.scene(&mut a).unwrap();
+        shared.scene(&mut b).unwrap();
+        assert_eq!(shared.items.len(), 1);
+        assert_eq!(a, serde_json::json!({"shared": 0, "marks": {}}));
+        assert_eq!(
+            b,
+            serde_json::json!({"shared": 0, "marks": {"pan": {"mark": "missing"}}})
+        );
+        let base: Json = serde_json::from_str(&shared.items[0]).unwrap();
+        assert_eq!(
+            base,
+            serde_json::json!([{"id": "pan", "name": "pan"}, {"id": "egg", "name": "egg", "carrier": "pan"}])
+        );
+    }
+
+    #[test]
+    fn the_initial_world_is_written_as_what_differs_from_the_scene() {
+        let scene = vec![
+            serde_json::json!({"id": "fridge", "name": "fridge", "state": "closed"}),
+            serde_json::json!({"id": "egg", "name": "egg", "carrier": "fridge", "relation": "in"}),
+            serde_json::json!({"id": "pan", "name": "pan", "carrier": "egg", "relation": "on"}),
+        ];
+        let world = serde_json::json!({
+            "objects": {
+                "fridge": {"name": "fridge", "origin": "scene", "place": "free", "open": false, "states": ["closed"]},
+                "egg": {"name": "egg", "origin": "scene", "place": {"in": "fridge"}},
+                // The executor dropped an unsound edge: the pan stands free.
+                "pan": {"name": "pan", "origin": "scene", "place": "free"}
+            },
+            "agent": {"at": null}
+        });
+        let delta = world_delta(&world, &scene).unwrap();
+        assert_eq!(
+            delta,
+            serde_json::json!({
+                "from_scene": true,
+                "open": {"fridge": false},
+                "on": {},
+                "objects": {"pan": {"name": "pan", "origin": "scene", "place": "free"}},
+                "drop": [],
+                "agent": {"at": null}
+            })
+        );
+        assert_eq!(world_delta(&serde_json::json!({"x": 1}), &scene), None);
     }
 
     #[test]

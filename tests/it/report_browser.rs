@@ -9,6 +9,7 @@
 use crate::support::browser::Browser;
 use retask::report::view::PlanView;
 use retask::report::{Page, TransferView};
+use retask::transfer::executor::state::WorldState;
 use retask::transfer::executor::{execute, Execution};
 use retask::transfer::stages::{Decision, TargetSequence, TargetStep};
 use retask::transfer::{Plan, StepPlan, TransferTask};
@@ -99,6 +100,7 @@ pub fn check_stepper(browser: &mut Browser, execution: &Execution) {
         .pop()
         .map(|(_, world)| world)
         .unwrap_or_else(|| execution.initial.clone());
+    check_world_states(browser, &final_world);
     let shown = browser.eval("retaskReport.finalWorld()");
     assert_eq!(
         normalise(shown),
@@ -128,6 +130,48 @@ pub fn check_stepper(browser: &mut Browser, execution: &Execution) {
             );
         }
     }
+}
+
+/// The world pane at the current position says each object's state once: open or closed and
+/// on or off as the executor has them (never also the scene's initial word for it, which
+/// contradicts the executor once a door is opened), and no state word twice. Returns how many
+/// drawn objects open or switch.
+pub fn check_world_states(browser: &mut Browser, world: &WorldState) -> usize {
+    let shown = browser.eval(
+        "Array.from(document.querySelectorAll('#scene-world .obj[data-id]')).map(o => { \
+         const s = document.querySelector(`#scene-world .state[data-of=\"${o.dataset.id}\"]`); \
+         return [o.dataset.id, s ? s.textContent : '']; })",
+    );
+    let shown: Vec<(String, String)> = serde_json::from_value(shown).unwrap();
+    let mut checked = 0;
+    for (id, text) in &shown {
+        let words: Vec<&str> = text
+            .trim_matches(|c| c == '(' || c == ')')
+            .split(", ")
+            .filter(|w| !w.is_empty())
+            .collect();
+        let mut unique = words.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(
+            unique.len(),
+            words.len(),
+            "{id} shows a state twice: {text}"
+        );
+        let Some(object) = world.object(id) else {
+            continue;
+        };
+        for (flag, yes, no) in [(object.open, "open", "closed"), (object.on, "on", "off")] {
+            let Some(flag) = flag else { continue };
+            checked += 1;
+            let (right, wrong) = if flag { (yes, no) } else { (no, yes) };
+            assert!(
+                words.contains(&right) && !words.contains(&wrong),
+                "{id} is {right} in the executor's world but the pane says {text}"
+            );
+        }
+    }
+    checked
 }
 
 /// Objects serialised by the executor omit empty fields; the script's copies may carry them
@@ -254,10 +298,89 @@ fn a_transfer_view_steps_through_the_executors_trace_in_chromium() {
         "{source}"
     );
     check_stepper(&mut browser, &execution);
+    // At the end the fridge is open (step 1 opened it): the pane says so once, and no longer
+    // shows the scene's `closed`.
+    let fridge = browser
+        .eval("document.querySelector('#scene-world .state[data-of=\"fridge\"]').textContent");
+    assert_eq!(
+        fridge.as_str().unwrap().matches("open").count(),
+        1,
+        "{fridge}"
+    );
+    assert!(!fridge.as_str().unwrap().contains("closed"), "{fridge}");
     browser.screenshot(&artefacts().join("steak-transfer.png"));
     let errors = browser.errors();
     assert!(
         errors.is_empty(),
         "console errors while stepping: {errors:#?}"
     );
+}
+
+/// `retask transfer --html FILE` on an example task (one cheap variant, no rewrite): the file
+/// is one self-contained page (nothing to fetch: no URL in it, no request when it opens), it
+/// holds the transfer that `--json` printed, and its plan steps to the end in Chromium.
+#[test]
+fn retask_transfer_html_writes_one_self_contained_page() {
+    let dir = tempfile::tempdir().unwrap();
+    let page = dir.path().join("wash.html");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(["transfer", "--task", "examples/tasks/wash-vegetables.json"])
+        .args([
+            "--variant",
+            "direct",
+            "--rounds",
+            "0",
+            "--threads",
+            "2",
+            "--json",
+        ])
+        .arg("--html")
+        .arg(&page)
+        .output()
+        .expect("retask transfer runs");
+    assert!(
+        out.status.success(),
+        "retask transfer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let result: retask::transfer::TransferResult =
+        serde_json::from_slice(&out.stdout).expect("--json prints one result");
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.starts_with("<!doctype html>"), "{}", &html[..80]);
+    for external in [
+        "http:", "https:", "//cdn", "@import", "url(", " src=", "<link",
+    ] {
+        assert!(
+            !html.contains(external),
+            "the page refers to something outside it: `{external}`"
+        );
+    }
+    let Some(mut browser) = Browser::launch(1280, 900) else {
+        return;
+    };
+    open_clean(&mut browser, &page, "");
+    // The page's transfer is the one printed: its variant, model and every step of S_t.
+    let shown = browser.eval("retaskReport.transfer(0)");
+    assert_eq!(shown["variant"], json!(result.variant.as_str()));
+    assert_eq!(shown["model"], json!(result.model));
+    let steps: Vec<Option<String>> = shown["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["target_text"].as_str().map(str::to_owned))
+        .collect();
+    let expected: Vec<Option<String>> = result
+        .target_sequence
+        .steps
+        .iter()
+        .map(|s| (s.decision != Decision::Drop).then(|| s.text.clone()))
+        .collect();
+    assert_eq!(steps, expected);
+    let text = browser.eval("document.getElementById('sequences').innerText");
+    for step in expected.iter().flatten() {
+        assert!(text.as_str().unwrap().contains(step.trim()), "{step}");
+    }
+    check_stepper(&mut browser, &result.execution);
+    let errors = browser.errors();
+    assert!(errors.is_empty(), "console errors: {errors:#?}");
 }

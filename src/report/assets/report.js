@@ -1,7 +1,8 @@
 // retask report: the run list (filter, sort) and the transfer view (sequences, scenes, the
 // primitive plan stepped through with the executor's state). No dependencies, no network.
 // The data is JSON in <script type="application/json"> elements: `report-data` for the page,
-// `t-<i>` for transfer i (parsed only when it is opened, so large runs open fast).
+// `t-<i>` for transfer i (parsed only when it is opened, so large runs open fast), `s-<k>` for
+// data several transfers share.
 "use strict";
 (function () {
   const $ = (sel, root) => (root || document).querySelector(sel);
@@ -9,7 +10,34 @@
   const json = (id) => { const el = document.getElementById(id); return el ? JSON.parse(el.textContent) : null; };
   const DATA = json("report-data");
   const cache = new Map();
-  const transfer = (i) => { if (!cache.has(i)) cache.set(i, json("t-" + i)); return cache.get(i); };
+  // What transfers share (scenes without marks) is stored once, in `s-<k>`; a transfer names
+  // it as {"shared": k} and keeps its own marks beside the reference.
+  const sharedCache = new Map();
+  const shared = (ref) => { if (!sharedCache.has(ref.shared)) sharedCache.set(ref.shared, json("s-" + ref.shared)); return sharedCache.get(ref.shared); };
+  const scene = (ref) => (ref && ref.shared != null ? { objects: shared(ref).map((o) => Object.assign({}, o, (ref.marks || {})[o.id])) } : ref);
+  // The world before the first step, written as what differs from the target scene (see
+  // `world_delta` in src/report/page.rs).
+  const worldOf = (delta, sceneObjects) => {
+    const objects = {};
+    for (const o of sceneObjects) {
+      if (o.id in objects) continue;
+      objects[o.id] = { name: o.name, origin: "scene", place: o.carrier && o.relation ? { [o.relation]: o.carrier } : "free" };
+      if (o.state != null) objects[o.id].states = [o.state];
+    }
+    Object.assign(objects, delta.objects || {});
+    for (const id of delta.drop || []) delete objects[id];
+    for (const [id, b] of Object.entries(delta.open || {})) if (objects[id]) objects[id].open = b;
+    for (const [id, b] of Object.entries(delta.on || {})) if (objects[id]) objects[id].on = b;
+    return { objects, agent: delta.agent };
+  };
+  const resolve = (t) => {
+    if (!t) return t;
+    t.source_scene = scene(t.source_scene);
+    t.target_scene = scene(t.target_scene);
+    if (t.plan && t.plan.initial && t.plan.initial.from_scene) t.plan.initial = worldOf(t.plan.initial, t.target_scene.objects);
+    return t;
+  };
+  const transfer = (i) => { if (!cache.has(i)) cache.set(i, resolve(json("t-" + i))); return cache.get(i); };
   const ICON = { ok: "✓", bad: "✕", warn: "↺", subst: "⇄", add: "+", drop: "−" };
   const badge = (cls, icon, text) => `<span class="badge ${cls}"><span aria-hidden="true">${icon}</span> ${esc(text)}</span>`;
 
@@ -172,14 +200,19 @@
       if (m) cls.push(m.cls);
       if (opts.here && id === opts.here) cls.push("agent-here");
       if (opts.focus && opts.focus.includes(id)) cls.push("focus");
+      // The executor's open/closed and on/off are the current truth; the scene's initial
+      // state word for the same thing ("closed", "off") is left out so it is not said twice
+      // (and not contradicted once the door is opened).
       const st = [];
       if (ob.open === true) st.push("open"); else if (ob.open === false) st.push("closed");
       if (ob.on === true) st.push("on"); else if (ob.on === false) st.push("off");
-      (ob.states || []).forEach((s) => { if (!st.includes(s)) st.push(s); });
-      return `<span class="${cls.join(" ")}" title="${esc(id)}">${esc(ob.name)}` +
+      const said = (s) => st.includes(s) || (ob.open != null && (s === "open" || s === "closed")) ||
+        (ob.on != null && (s === "on" || s === "off"));
+      (ob.states || []).forEach((s) => { if (!said(s)) st.push(s); });
+      return `<span class="${cls.join(" ")}" title="${esc(id)}" data-id="${esc(id)}">${esc(ob.name)}` +
         (m && m.label ? ` <span class="mark">${esc(m.label)}</span>` : "") + `</span>` +
         (opts.here && id === opts.here ? ` <span class="badge neutral">agent here</span>` : "") +
-        (st.length ? `<span class="state">(${esc(st.join(", "))})</span>` : "");
+        (st.length ? `<span class="state" data-of="${esc(id)}">(${esc(st.join(", "))})</span>` : "");
     };
     const node = (id, depth) => {
       const ob = objects[id];
