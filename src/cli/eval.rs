@@ -154,9 +154,12 @@ fn command_line() -> String {
 
 /// Resolves a model spec to its file and loads it, with its identity.
 fn load(spec: &ModelSpec) -> anyhow::Result<(Box<dyn TextGenerator>, ModelIdentity)> {
-    let store = backend::open_store(spec.home.as_deref())?;
-    let resolved = store.ensure(&spec.model)?;
-    let sha256 = eval::sha256_file(&resolved.path)?;
+    let sha256 = if spec.is_remote() {
+        eval::remote_model_sha256(&spec.remote_config().base_url, &spec.model)
+    } else {
+        let store = backend::open_store(spec.home.as_deref())?;
+        eval::sha256_file(&store.ensure(&spec.model)?.path)?
+    };
     let generator = backend::load_generator(spec)?;
     let id = generator.model_id().to_owned();
     Ok((generator, ModelIdentity { id, sha256 }))

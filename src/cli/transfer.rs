@@ -5,7 +5,7 @@ use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::backend;
 use retask::data::Dataset;
-use retask::engine::{SamplingOptions, TextGenerator};
+use retask::engine::SamplingOptions;
 use retask::retrieval::{BuildProgress, RetrievalDatabases};
 use retask::store::DEFAULT_EMBEDDER;
 use retask::transfer::display::render_text;
@@ -124,7 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         None
     };
-    let mut llm = backend::load_llm(&args.model.spec())?;
+    let mut llm = backend::load_generator(&args.model.spec())?;
     let options = TransferOptions {
         sampling: SamplingOptions {
             temperature: args.temperature,
@@ -153,7 +153,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     spinner.enable_steady_tick(std::time::Duration::from_millis(200));
     let started = std::time::Instant::now();
     let outcome = transfer_many_observed(
-        &mut llm,
+        llm.as_mut(),
         databases.as_ref(),
         std::slice::from_ref(&task),
         &variants,

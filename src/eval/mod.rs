@@ -88,6 +88,18 @@ pub fn sha256_file(path: &Path) -> Result<String, EvalError> {
     Ok(hex(&h.finalize()))
 }
 
+/// The identity of a model on an OpenAI-compatible server, which has no file to hash:
+/// lowercase hex sha256 of its base URL and name (`openai:NAME`), so records of one endpoint
+/// resume together and never mix with another's. The outputs behind it are not
+/// bit-reproducible (the transfer results' `provenance` says so).
+pub fn remote_model_sha256(base_url: &str, model: &str) -> String {
+    let mut h = Sha256::new();
+    h.update(base_url.trim_end_matches('/').as_bytes());
+    h.update([0]);
+    h.update(model.as_bytes());
+    hex(&h.finalize())
+}
+
 /// The CPU model (`model name` of /proc/cpuinfo), or `unknown CPU`.
 pub fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
