@@ -23,6 +23,7 @@ mod eval_judge;
 mod eval_run;
 mod index_vector;
 mod json_constrained;
+mod remote_cli;
 mod remote_llama_server;
 mod report_browser;
 mod report_run;

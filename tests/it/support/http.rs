@@ -157,8 +157,8 @@ pub fn free_port() -> u16 {
         .port()
 }
 
-/// Starts `llama-server` on `model` (a GGUF file) with `slots` parallel slots, and waits until
-/// its `/health` answers 200.
+/// Starts `llama-server` on `model` (a GGUF file) with `slots` parallel slots and its
+/// Prometheus counters at `/metrics`, and waits until its `/health` answers 200.
 pub fn llama_server(model: &Path, slots: usize) -> ChildServer {
     let port = free_port();
     let mut child = Command::new(llama_server_binary())
@@ -166,7 +166,13 @@ pub fn llama_server(model: &Path, slots: usize) -> ChildServer {
         .arg(model)
         .args(["--host", "127.0.0.1", "--port", &port.to_string()])
         .args(["-t", "2", "-c", &(2048 * slots).to_string()])
-        .args(["-np", &slots.to_string(), "--jinja", "--no-webui"])
+        .args([
+            "-np",
+            &slots.to_string(),
+            "--jinja",
+            "--no-webui",
+            "--metrics",
+        ])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
