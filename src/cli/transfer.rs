@@ -4,7 +4,7 @@ use super::common::{open_databases, DataArgs, ModelArgs};
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::backend;
-use retask::engine::{SamplingOptions, TextGenerator};
+use retask::engine::SamplingOptions;
 use retask::store::DEFAULT_EMBEDDER;
 use retask::transfer::display::render_text;
 use retask::transfer::rag::RetrievalOptions;
@@ -127,7 +127,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         None
     };
-    let mut llm = backend::load_llm(&args.model.spec())?;
+    let mut llm = backend::load_generator(&args.model.spec())?;
     let options = TransferOptions {
         sampling: SamplingOptions {
             temperature: args.temperature,
@@ -156,7 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     spinner.enable_steady_tick(std::time::Duration::from_millis(200));
     let started = std::time::Instant::now();
     let outcome = transfer_many_observed(
-        &mut llm,
+        llm.as_mut(),
         databases.as_ref(),
         std::slice::from_ref(&task),
         &variants,
