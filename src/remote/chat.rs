@@ -22,6 +22,9 @@ const MAX_SERVER_STOPS: usize = 4;
 /// A chat model behind an OpenAI-compatible API. Safe to share between threads; `generate_batch`
 /// keeps up to [`RemoteConfig::parallel`] requests in flight.
 ///
+/// How many times a document's compact token bound a server may use (for indentation).
+const JSON_WHITESPACE_ALLOWANCE: usize = 3;
+
 /// What is passed through: messages, `max_tokens`, `temperature`, `top_p`, `seed` (modulo 2³¹,
 /// since servers such as llama.cpp keep 32-bit seeds) and stop strings. `top_k`, the repetition
 /// penalty and `ignore_eos` have no OpenAI equivalent and are not sent (OpenAI rejects unknown
@@ -101,6 +104,9 @@ impl OpenAiChat {
         let mut mode = self.json_mode();
         let mut problem = String::new();
         let mut text = String::new();
+        // Tokens of replies that failed the check: paid for, so counted in the generation
+        // that finally succeeds (and the run's usage matches the server's).
+        let mut rejected = WireUsage::default();
         while attempt < tries {
             let started = Instant::now();
             let body = self.body(messages, options, Some(&structured), mode, attempt);
@@ -124,14 +130,22 @@ impl OpenAiChat {
             };
             if reply.finish_reason == "length" {
                 // Cut off: a retry would be cut off too. The caller's check reports it.
-                return Ok(reply.into_generation(options, None, started));
+                return Ok(reply
+                    .with_earlier(rejected)
+                    .into_generation(options, None, started));
             }
             match structured.check(&reply.content) {
                 Ok((document, _)) => {
-                    return Ok(reply.into_generation(options, Some(document), started))
+                    return Ok(reply.with_earlier(rejected).into_generation(
+                        options,
+                        Some(document),
+                        started,
+                    ))
                 }
                 Err(why) => {
                     self.http.record_invalid_reply();
+                    rejected.prompt_tokens += reply.usage.prompt_tokens;
+                    rejected.completion_tokens += reply.usage.completion_tokens;
                     problem = why;
                     text = reply.content;
                     attempt += 1;
@@ -176,10 +190,21 @@ impl OpenAiChat {
         let sampling = &options.sampling;
         // A retry after an invalid document must not be the same draw again.
         let seed = sampling.seed.wrapping_add(attempt as u64) % (1 << 31);
+        // A document's token bound is for the local engine's compact layout; servers' grammars
+        // allow whitespace between tokens, and chat models indent their JSON, which takes
+        // about as many tokens again. The reply is checked either way.
+        // Only where the server enforces the schema (the document then ends when it is
+        // complete); in the looser modes a longer bound only lets a model ramble longer.
+        let max_tokens =
+            if structured.is_some() && matches!(mode, JsonMode::Auto | JsonMode::Schema) {
+                options.max_tokens.saturating_mul(JSON_WHITESPACE_ALLOWANCE)
+            } else {
+                options.max_tokens
+            };
         let mut body = json!({
             "model": self.model,
             "messages": wire,
-            "max_tokens": options.max_tokens,
+            "max_tokens": max_tokens,
             "temperature": sampling.temperature,
             "top_p": sampling.top_p,
             "seed": seed,
@@ -318,6 +343,14 @@ struct ChatReply {
 }
 
 impl ChatReply {
+    /// The reply with the tokens of earlier, rejected replies to the same request added to
+    /// its usage (their cached prompt tokens are not known to be reused, so not added).
+    fn with_earlier(mut self, rejected: WireUsage) -> ChatReply {
+        self.usage.prompt_tokens += rejected.prompt_tokens;
+        self.usage.completion_tokens += rejected.completion_tokens;
+        self
+    }
+
     /// The reply as a [`Generation`]; `document` is the checked JSON text of a constrained
     /// request (which ends it as [`StopReason::ConstraintComplete`]).
     fn into_generation(
