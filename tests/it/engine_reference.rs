@@ -23,6 +23,20 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// candle-transformers' quantized llama over the GGUF file at `path`.
+fn candle_llama(
+    path: &std::path::Path,
+) -> candle_transformers::models::quantized_llama::ModelWeights {
+    let mut file = std::fs::File::open(path).unwrap();
+    let content = candle_core::quantized::gguf_file::Content::read(&mut file).unwrap();
+    candle_transformers::models::quantized_llama::ModelWeights::from_gguf(
+        content,
+        &mut file,
+        &Device::Cpu,
+    )
+    .unwrap()
+}
+
 #[test]
 fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
     if std::env::var_os("CANDLE_DEQUANTIZE_ALL").is_none() {
@@ -48,14 +62,7 @@ fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
         ..LoadOptions::default()
     };
     let llm = Llm::load(&path, SMOLLM2, &options).unwrap();
-    let mut file = std::fs::File::open(&path).unwrap();
-    let content = candle_core::quantized::gguf_file::Content::read(&mut file).unwrap();
-    let mut reference = candle_transformers::models::quantized_llama::ModelWeights::from_gguf(
-        content,
-        &mut file,
-        &Device::Cpu,
-    )
-    .unwrap();
+    let mut reference = candle_llama(&path);
     let tokens = llm
         .prompt_tokens(&Prompt::Raw(
             "Slice the onion, then fry it in butter until".into(),
@@ -218,14 +225,7 @@ fn smollm2_matches_llama_cpp_as_closely_as_candle_transformers_quantized_llama()
     let fixture = read_fixture(SMOLLM2, "smollm2-135m-instruct.json");
     let ours = our_agreement(SMOLLM2, &fixture);
     let path = crate::support::models::model_path(SMOLLM2);
-    let mut file = std::fs::File::open(&path).unwrap();
-    let content = candle_core::quantized::gguf_file::Content::read(&mut file).unwrap();
-    let mut candle = candle_transformers::models::quantized_llama::ModelWeights::from_gguf(
-        content,
-        &mut file,
-        &Device::Cpu,
-    )
-    .unwrap();
+    let mut candle = candle_llama(&path);
     let theirs = agreement("candle-transformers quantized_llama", &fixture, |prefix| {
         let t = Tensor::new(prefix, &Device::Cpu)
             .unwrap()
