@@ -46,6 +46,12 @@ enum Command {
         /// Hand labels for judge agreement.
         #[arg(long, value_name = "DIR", default_value = "results/labels")]
         labels: PathBuf,
+        /// First judge every record again with this build's judge (after a judge fix; the
+        /// model's outputs, tokens and any procedure verdict are kept) and rewrite results.jsonl.
+        #[arg(long)]
+        rejudge: bool,
+        #[command(flatten)]
+        data: DataArgs,
     },
     /// Print the JSON Schema of results.jsonl lines (`results`) or summary.json (`summary`).
     Schema {
@@ -126,9 +132,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("{}", summary.to_markdown());
             Ok(())
         }
-        Some(Command::Summarize { dir, labels }) => {
+        Some(Command::Summarize {
+            dir,
+            labels,
+            rejudge,
+            data,
+        }) => {
             let run = eval::read_run(&dir)?
                 .with_context(|| format!("{} has no run.json", dir.display()))?;
+            if rejudge {
+                let changed = eval::rejudge_dir(&data.load()?, &dir)?;
+                eprintln!("re-judged {}: {changed} verdicts changed", dir.display());
+            }
             let summary = eval::write_summary(&dir, &run, Some(&labels))?;
             println!("{}", summary.to_markdown());
             Ok(())

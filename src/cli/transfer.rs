@@ -30,6 +30,10 @@ pub struct Args {
     /// Print the JSON Schema of the results that --json prints and exit.
     #[arg(long)]
     result_schema: bool,
+    /// Print the task (S, G and G_t) of --pair or --task as a task file and exit, without
+    /// loading a model: to read a pair before labelling it, or to edit it into a new task.
+    #[arg(long)]
+    print_task: bool,
     /// Which architectures to run: direct, goal, goal-rag, property, property-rag, or `all`;
     /// repeat or separate with commas. Variants of one task share identical calls.
     #[arg(
@@ -113,6 +117,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, Some(path)) => TransferTask::load(path)?,
         (None, None) => bail!("give --pair ID or --task FILE"),
     };
+    if args.print_task {
+        println!("{}", serde_json::to_string_pretty(&task)?);
+        return Ok(());
+    }
     let databases = if variants.iter().any(|v| v.uses_retrieval()) {
         let data = match dataset.take() {
             Some(d) => d,

@@ -39,15 +39,15 @@ const STOP_WORDS: &[&str] = &[
 ];
 
 /// The executor action a verb is a form of.
-fn action_of(verb: &str) -> Option<Action> {
+pub(crate) fn action_of(verb: &str) -> Option<Action> {
     Action::parse(verb).or_else(|| Action::parse(&verb_lemma(verb)))
 }
 
 /// What G_t must have for an action group; `None` when the group needs nothing.
 /// What an action needs (in words) and the test an object of G_t must pass.
-type Need = (&'static str, fn(&Affordances) -> bool);
+pub(crate) type Need = (&'static str, fn(&Affordances) -> bool);
 
-fn need(group: ActionGroup) -> Option<Need> {
+pub(crate) fn need(group: ActionGroup) -> Option<Need> {
     Some(match group {
         ActionGroup::Cook => ("something that heats", |a| a.heats),
         ActionGroup::Cut => ("a cutting tool", |a| a.has_tool(ToolClass::Cutting)),
@@ -68,7 +68,7 @@ fn need(group: ActionGroup) -> Option<Need> {
     })
 }
 
-fn affordances(node: &SceneNode) -> Affordances {
+pub(crate) fn affordances(node: &SceneNode) -> Affordances {
     Affordances::of(&node.name, node.category, node.initial_state.as_deref())
 }
 

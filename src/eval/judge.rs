@@ -9,7 +9,12 @@
 //!   model still writes "fry the steak in the pan" into a kitchen without pan or steak.
 //! - **roles** — every required role of the task ([`crate::data::requirements`]) is filled, in
 //!   S_t, by an object its acceptable functional classes admit. An object is used by S_t when a
-//!   performed step lists its id or its text names it.
+//!   performed step lists its id, its text names it or a shorter form of its name (`pan` for
+//!   `frying pan`, `oil` for `olive oil`), or the step's verb needs what the object affords: a
+//!   cook verb uses G_t's heat sources, wash and fill its water, cut its cutting tools (the
+//!   executor's needs, [`crate::eval::activity`]). A reader takes "toast the bread in the pan"
+//!   to use the stove; hand labels showed a judge that asked for the stove by name rejecting
+//!   transfers every reader accepted.
 //! - **executable** — the decomposed plan passes the executor: every step executable, at least
 //!   one step performed. The executor's failure kinds are kept for the breakdown, and
 //!   ProgPrompt's Exec (share of executable steps) beside it.
@@ -21,8 +26,9 @@
 //! The judge reads substitution knowledge and task requirements; it renders no prompt.
 
 use crate::data::{Dataset, EvalPair, TaskRequirements};
+use crate::eval::activity::{action_of, affordances, need};
 use crate::eval::record::{Criterion, ExecVerdict, RoleFill, RolesVerdict, Verdict};
-use crate::eval::text::{heads, mentions};
+use crate::eval::text::{heads, mentions, words};
 use crate::transfer::executor::Execution;
 use crate::transfer::scene::Scene;
 use crate::transfer::stages::TargetSequence;
@@ -111,10 +117,20 @@ impl<'a> Judge<'a> {
         Criterion::from_problems(problems)
     }
 
-    /// The names of the G_t objects S_t uses: listed by id in a performed step, or named in
-    /// its text.
-    pub fn used_objects(target: &Scene, sequence: &TargetSequence) -> BTreeSet<String> {
-        let names: Vec<&str> = target.nodes.iter().map(|n| n.name.as_str()).collect();
+    /// The names of the G_t objects S_t uses (see the module docs): listed by id in a
+    /// performed step, named in its text in full or by a shorter form, or needed by its verb.
+    pub fn used_objects(&self, target: &Scene, sequence: &TargetSequence) -> BTreeSet<String> {
+        // G_t's names and their last words: "pan" is then a mention that `heads` maps to
+        // "frying pan", whether or not the lexicon lists "pan" itself.
+        let mut vocabulary = self.vocabulary.clone();
+        for node in &target.nodes {
+            vocabulary.push(node.name.as_str());
+            if let Some((_, last)) = node.name.trim().rsplit_once(' ') {
+                vocabulary.push(last);
+            }
+        }
+        vocabulary.sort_unstable();
+        vocabulary.dedup();
         let mut used = BTreeSet::new();
         for step in sequence.performed() {
             for id in &step.objects {
@@ -122,8 +138,18 @@ impl<'a> Judge<'a> {
                     used.insert(node.name.clone());
                 }
             }
-            for name in mentions(&step.text, &names) {
-                used.insert(name.to_owned());
+            for name in mentions(&step.text, &vocabulary) {
+                for node in target.nodes.iter().filter(|n| heads(name, &n.name)) {
+                    used.insert(node.name.clone());
+                }
+            }
+            for word in words(&step.text) {
+                let Some((_, affords)) = action_of(&word).and_then(|a| need(a.group())) else {
+                    continue;
+                };
+                for node in target.nodes.iter().filter(|n| affords(&affordances(n))) {
+                    used.insert(node.name.clone());
+                }
             }
         }
         used
@@ -189,7 +215,7 @@ impl<'a> Judge<'a> {
         execution: Option<&Execution>,
     ) -> Verdict {
         let grounded = self.grounded(source, target, sequence, product_names);
-        let used = Judge::used_objects(target, sequence);
+        let used = self.used_objects(target, sequence);
         let roles = self.roles(requirements, pair, &used);
         let executable = execution.map(Judge::executable);
         let success = grounded.pass && roles.pass && executable.as_ref().is_none_or(|e| e.pass);

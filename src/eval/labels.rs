@@ -3,11 +3,12 @@
 //! A label file (`results/labels/*.jsonl`) holds one [`HandLabel`] a line: the record's key,
 //! the labeller's success / failure and why, written by a person reading the transfer (see
 //! `results/labels/GUIDELINE.md`). [`agreement`] compares a judge's verdicts with the labels
-//! of the records it judged: accuracy and Cohen's κ.
+//! of the records it judged: accuracy and Cohen's κ; [`disagreements`] lists the records on
+//! which they differ, for a reader to settle.
 
 use crate::eval::error::EvalError;
 use crate::eval::record::{EvalRecord, RecordKey};
-use crate::eval::summary::Agreement;
+use crate::eval::summary::{Agreement, Disagreement};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -99,6 +100,35 @@ pub fn agreement(
         cohen_kappa: cohen_kappa(confusion),
         confusion,
     })
+}
+
+/// The labelled records on which the rule judge's success differs from the label's, in label
+/// order.
+pub fn disagreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Disagreement> {
+    let by_key: BTreeMap<&RecordKey, &EvalRecord> = records.iter().map(|r| (&r.key, r)).collect();
+    labels
+        .iter()
+        .filter_map(|label| {
+            let record = by_key.get(&label.key)?;
+            if record.verdict.success == label.success {
+                return None;
+            }
+            let (judge_failed, judge_detail) = record
+                .verdict
+                .first_failure()
+                .map_or(("none", String::new()), |(c, d)| (c, d));
+            Some(Disagreement {
+                pair_id: label.key.pair_id.clone(),
+                system: label.key.system,
+                label_success: label.success,
+                label_failed: label.failed.clone(),
+                label_reason: label.reason.clone(),
+                judge_success: record.verdict.success,
+                judge_failed: judge_failed.to_owned(),
+                judge_detail,
+            })
+        })
+        .collect()
 }
 
 /// The rule judge's and (when present) the procedure judge's agreement.

@@ -152,6 +152,34 @@ pub fn records_of_run(dir: &Path, run: &RunInfo) -> Result<Vec<EvalRecord>, Eval
         .collect())
 }
 
+/// Judges every record of `dir`'s results.jsonl again with this build's judge
+/// ([`runner::rejudge`]) and rewrites the file atomically; returns how many verdicts changed.
+/// Not while a run is writing to `dir`.
+pub fn rejudge_dir(dataset: &crate::data::Dataset, dir: &Path) -> Result<usize, EvalError> {
+    let path = dir.join(results::RESULTS_FILE);
+    let (mut records, torn) = results::read_records(&path)?;
+    if torn.is_some() {
+        return Err(EvalError::Mismatch(format!(
+            "{} ends in a half-written record; resume the run (same command) before re-judging",
+            path.display()
+        )));
+    }
+    if records.is_empty() {
+        return Err(EvalError::Empty {
+            dir: dir.to_owned(),
+        });
+    }
+    let judge = judge::Judge::new(dataset);
+    let mut changed = 0;
+    for record in &mut records {
+        let before = record.verdict.clone();
+        runner::rejudge(dataset, &judge, record)?;
+        changed += usize::from(record.verdict != before);
+    }
+    results::replace_records(&path, &records)?;
+    Ok(changed)
+}
+
 /// Computes the summary of `dir` for `run`, adds judge agreement with the labels in
 /// `labels_dir`, and writes `run.json`, `summary.json`, `summary.md` and the figure.
 pub fn write_summary(
@@ -169,6 +197,7 @@ pub fn write_summary(
     if let Some(labels_dir) = labels_dir {
         let labels = labels::read_labels(labels_dir)?;
         summary.agreement = labels::agreements(&records, &labels);
+        summary.disagreements = labels::disagreements(&records, &labels);
     }
     write_file(
         &dir.join(RUN_FILE),

@@ -160,6 +160,17 @@ pub struct RolesVerdict {
     pub roles: Vec<RoleFill>,
 }
 
+impl RolesVerdict {
+    /// The roles no object fills, in requirement order.
+    pub fn unfilled(&self) -> Vec<&str> {
+        self.roles
+            .iter()
+            .filter(|r| r.filled_by.is_none())
+            .map(|r| r.role.as_str())
+            .collect()
+    }
+}
+
 /// The executable criterion, from the executor's run of the decomposed plan.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ExecVerdict {
@@ -196,6 +207,33 @@ pub struct Verdict {
     /// grounded ∧ roles ∧ executable (∧ procedure when present); false when the transfer
     /// failed.
     pub success: bool,
+}
+
+impl Verdict {
+    /// The first criterion that failed, in the order grounded, roles, executable, procedure
+    /// (the order of the labelling guideline), with the judge's own words for it; `None` for a
+    /// success.
+    pub fn first_failure(&self) -> Option<(&'static str, String)> {
+        if !self.grounded.pass {
+            return Some(("grounded", self.grounded.problems.join("; ")));
+        }
+        if !self.roles.pass {
+            let unfilled = self.roles.unfilled().join(", ");
+            return Some(("roles", format!("unfilled: {unfilled}")));
+        }
+        if let Some(exec) = self.executable.as_ref().filter(|e| !e.pass) {
+            let why = exec.first_failure.clone();
+            return Some((
+                "executable",
+                why.unwrap_or_else(|| "no step performed".into()),
+            ));
+        }
+        if let Some(procedure) = self.procedure.as_ref().filter(|p| !p.pass) {
+            return Some(("procedure", procedure.reason.clone()));
+        }
+        // A failed transfer has no passing criterion to blame but is no success.
+        (!self.success).then(|| ("transfer", "the chain produced no S_t".to_owned()))
+    }
 }
 
 /// The core activity a system predicted (for `direct`, the separately inferred one), judged.

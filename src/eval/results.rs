@@ -15,6 +15,29 @@ use std::path::{Path, PathBuf};
 /// The file name inside an output directory.
 pub const RESULTS_FILE: &str = "results.jsonl";
 
+/// Replaces the records of a results file with `records`, atomically: written to a temporary
+/// file beside it, made durable, then renamed over it, so a crash leaves the old file or the
+/// new one, never a mix.
+pub fn replace_records(path: &Path, records: &[EvalRecord]) -> Result<(), EvalError> {
+    let temporary = path.with_extension("jsonl.tmp");
+    let mut text = String::new();
+    for record in records {
+        text.push_str(&serde_json::to_string(record).expect("records serialize"));
+        text.push('\n');
+    }
+    let write = || -> std::io::Result<()> {
+        let mut file = File::create(&temporary)?;
+        file.write_all(text.as_bytes())?;
+        file.sync_all()?;
+        std::fs::rename(&temporary, path)?;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            File::open(dir)?.sync_all()?;
+        }
+        Ok(())
+    };
+    write().map_err(EvalError::io(path))
+}
+
 /// Reads every record of a results file (a missing file has none). A torn last line (no
 /// newline) is skipped; `torn` says where it starts.
 pub fn read_records(path: &Path) -> Result<(Vec<EvalRecord>, Option<u64>), EvalError> {

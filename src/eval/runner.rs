@@ -396,6 +396,60 @@ fn baseline_record(
     Ok(record)
 }
 
+/// Judges a stored record again with this build's rules (after a judge fix), keeping its S_t,
+/// plan, tokens, timings and any procedure verdict, so that no model run is repeated to apply
+/// a corrected rule. A record whose chain produced no S_t keeps its failed verdict.
+pub fn rejudge(
+    dataset: &Dataset,
+    judge: &Judge<'_>,
+    record: &mut EvalRecord,
+) -> Result<(), EvalError> {
+    let pair = dataset
+        .pair(&record.key.pair_id)
+        .ok_or_else(|| EvalError::UnknownPair {
+            path: dataset.layout.pairs(),
+            pair_id: record.key.pair_id.clone(),
+        })?;
+    let requirements = judge
+        .requirements(pair)
+        .ok_or_else(|| EvalError::MissingRequirements {
+            video: pair.source_video.clone(),
+            pair_id: pair.pair_id.clone(),
+        })?;
+    let task = TransferTask::from_eval_pair(dataset, pair)?;
+    let products = product_names(&task);
+    let (sequence, execution) = match (&record.baseline, &record.transfer) {
+        (Some(sequence), _) => (sequence, None),
+        (None, Some(result)) => (&result.target_sequence, Some(&result.execution)),
+        (None, None) => return Ok(()),
+    };
+    let mut verdict = judge.judge(
+        pair,
+        requirements,
+        &task.source_scene,
+        &task.target_scene,
+        sequence,
+        &products,
+        execution,
+    );
+    if let Some(procedure) = record.verdict.procedure.take() {
+        verdict.success = verdict.success && procedure.pass;
+        verdict.procedure = Some(procedure);
+    }
+    record.verdict = verdict;
+    record.activity = record.activity.take().map(|a| {
+        judge_activity(
+            &a.predicted,
+            &task.source_scene,
+            &task.target_scene,
+            pair,
+            requirements,
+            dataset,
+        )
+    });
+    Ok(())
+}
+
 /// Product id → name for the products Φts may make in a task.
 fn product_names(task: &TransferTask) -> BTreeMap<String, String> {
     crate::transfer::stages::target_sequence::product_candidates(

@@ -285,6 +285,22 @@ pub struct Agreement {
     pub confusion: [usize; 4],
 }
 
+/// A labelled record on which the rule judge and the hand label disagree, for a reader to
+/// check which is wrong (a judge that disagrees with careful reading is a bug in the judge).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Disagreement {
+    pub pair_id: String,
+    pub system: System,
+    pub label_success: bool,
+    /// The label's first failed criterion (`none` for a success) and its reason.
+    pub label_failed: String,
+    pub label_reason: String,
+    pub judge_success: bool,
+    /// The judge's first failed criterion (`none` for a success) and its words for it.
+    pub judge_failed: String,
+    pub judge_detail: String,
+}
+
 /// The run that made the records.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RunInfo {
@@ -340,6 +356,9 @@ pub struct Summary {
     pub activity: Vec<ActivityRow>,
     pub curves: Vec<Curve>,
     pub agreement: Vec<Agreement>,
+    /// Labelled records where the rule judge's success differs from the label's.
+    #[serde(default)]
+    pub disagreements: Vec<Disagreement>,
     pub usage: Usage,
     /// Warnings a reader must see (a baseline near the LLM variants, few records).
     pub notes: Vec<String>,
@@ -556,6 +575,7 @@ impl Summary {
             activity,
             curves,
             agreement: Vec::new(),
+            disagreements: Vec::new(),
             usage,
             notes: Vec::new(),
         };
@@ -580,7 +600,14 @@ impl Summary {
                 .filter_map(|&s| rate(s))
                 .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
             if let Some(best) = best {
-                if base >= best - 10.0 {
+                if base > best {
+                    notes.push(format!(
+                        "The no-LLM rule baseline succeeds on {base:.1}% of the filter-(a) pairs, \
+                         above every LLM variant (best {best:.1}%): the model's transfers do \
+                         worse than copying S with same-class substitutes (the baseline is \
+                         judged on grounded ∧ roles alone, since it makes no plan)."
+                    ));
+                } else if base >= best - 10.0 {
                     notes.push(format!(
                         "The no-LLM rule baseline succeeds on {base:.1}% of the filter-(a) pairs, \
                          within 10 points of the best LLM variant ({best:.1}%) — on grounded ∧ \
@@ -828,13 +855,35 @@ impl Summary {
                 );
             }
         }
+        if !self.disagreements.is_empty() {
+            let _ = writeln!(
+                md,
+                "\nWhere the rule judge and the labels disagree (first failed criterion of each):\n\n\
+                 | pair | system | label | label's reason | judge | judge's words |\n\
+                 |---|---|---|---|---|---|"
+            );
+            for d in &self.disagreements {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} | {} | {} | {} |",
+                    d.pair_id,
+                    d.system.as_str(),
+                    d.label_failed,
+                    cell(&d.label_reason),
+                    d.judge_failed,
+                    cell(&d.judge_detail)
+                );
+            }
+        }
         let u = &self.usage;
         let _ = writeln!(
             md,
             "\n## Where the time goes\n\n| | value |\n|---|---|\n| model calls (shared by \
              variants) | {} ({}) |\n| prompt tokens (reused from cache) | {} ({}) |\n| decoded \
-             tokens (forced by grammar) | {} ({}) |\n| prompt s / decode s | {:.1} / {:.1} |\n| \
-             prompt tok/s, decode tok/s | {:.1}, {:.1} |\n| retrieval s / executor s / judge s | \
+             tokens (forced by grammar) | {} ({}) |\n| prompt s / decode s, summed over \
+             sequences (a batch's sequences share each forward pass) | {:.1} / {:.1} |\n| \
+             prompt tok/s, decode tok/s per sequence | {:.1}, {:.1} |\n| computed prompt + \
+             decoded tokens per wall second | {:.1} |\n| retrieval s / executor s / judge s | \
              {:.2} / {:.2} / {:.2} |",
             u.calls,
             u.shared_calls,
@@ -846,6 +895,12 @@ impl Summary {
             u.decode_seconds,
             u.prompt_tokens_per_second,
             u.generated_tokens_per_second,
+            if self.run.wall_seconds > 0.0 {
+                (u.prompt_tokens - u.reused_prompt_tokens + u.generated_tokens) as f64
+                    / self.run.wall_seconds
+            } else {
+                0.0
+            },
             u.retrieval_seconds,
             u.executor_seconds,
             u.judge_seconds
@@ -864,4 +919,20 @@ fn pct(rate: &Rate) -> String {
 
 fn mean_sd(m: Option<MeanSd>) -> String {
     m.map_or("–".into(), |m| format!("{:.1} ({:.1})", m.mean, m.sd))
+}
+
+/// Text made safe for one Markdown table cell (no pipes or line breaks), cut at 200 characters.
+fn cell(text: &str) -> String {
+    let flat: String = text
+        .chars()
+        .map(|c| match c {
+            '|' => '/',
+            '\n' | '\r' => ' ',
+            c => c,
+        })
+        .collect();
+    match flat.char_indices().nth(200) {
+        Some((at, _)) => format!("{}…", &flat[..at]),
+        None => flat,
+    }
 }

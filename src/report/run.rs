@@ -32,16 +32,7 @@ pub fn criteria(record: &EvalRecord) -> Vec<CriterionView> {
         CriterionView {
             name: "roles".into(),
             pass: v.roles.pass,
-            detail: (!v.roles.pass).then(|| {
-                let unfilled: Vec<&str> = v
-                    .roles
-                    .roles
-                    .iter()
-                    .filter(|r| r.filled_by.is_none())
-                    .map(|r| r.role.as_str())
-                    .collect();
-                format!("unfilled: {}", unfilled.join(", "))
-            }),
+            detail: (!v.roles.pass).then(|| format!("unfilled: {}", v.roles.unfilled().join(", "))),
         },
     ];
     if let Some(e) = &v.executable {

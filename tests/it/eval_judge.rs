@@ -183,13 +183,7 @@ fn roles_fail_when_a_required_role_is_left_unfilled_and_accept_a_substitute() {
     let v = verdict(&pair, &task, &sequence);
     assert!(v.grounded.pass, "{:?}", v.grounded.problems);
     assert!(!v.roles.pass);
-    let unfilled: Vec<&str> = v
-        .roles
-        .roles
-        .iter()
-        .filter(|r| r.filled_by.is_none())
-        .map(|r| r.role.as_str())
-        .collect();
+    let unfilled = v.roles.unfilled();
     assert_eq!(unfilled, ["fat"]);
     assert!(!v.success);
 
@@ -203,6 +197,46 @@ fn roles_fail_when_a_required_role_is_left_unfilled_and_accept_a_substitute() {
     );
     let v = verdict(&pair, &task, &sequence);
     assert!(v.grounded.pass && v.roles.pass, "{v:?}");
+}
+
+/// Hand labels (results/labels/) accepted "toast the bread in the pan" in kitchens with a
+/// stove and a frying pan, where the judge once asked for both by name: a shorter form of a
+/// name, and the objects a step's verb needs, count as used.
+#[test]
+fn roles_count_objects_a_step_names_by_a_shorter_form_or_its_verb_needs() {
+    let pair = pair();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).unwrap();
+    let implicit = TargetSequence {
+        steps: vec![
+            step("Peel and chop the potatoes", &["potato"]),
+            step("Coat the squid rings in flour", &["squid", "flour"]),
+            step("Heat oil in the pan", &["oil"]),
+            step("Fry the potatoes and the squid", &["potato", "squid"]),
+        ],
+    };
+    let v = verdict(&pair, &task, &implicit);
+    assert!(v.grounded.pass, "{:?}", v.grounded.problems);
+    assert!(v.roles.pass, "{:?}", v.roles.roles);
+    let filled = |role: &str| {
+        v.roles
+            .roles
+            .iter()
+            .find(|r| r.role == role)
+            .and_then(|r| r.filled_by.clone())
+    };
+    assert_eq!(filled("heat_source").as_deref(), Some("stove"));
+    assert_eq!(filled("frying_vessel").as_deref(), Some("frying pan"));
+
+    // Nothing heats without a verb that needs heat: putting food in a pan uses no stove.
+    let mut cold = implicit.clone();
+    cold.steps[2] = step("Pour oil in the pan", &["oil"]);
+    cold.steps[3] = step(
+        "Put the potatoes and the squid in the pan",
+        &["potato", "squid"],
+    );
+    let v = verdict(&pair, &task, &cold);
+    let unfilled = v.roles.unfilled();
+    assert_eq!(unfilled, ["heat_source"], "{:?}", v.roles.roles);
 }
 
 #[test]

@@ -292,32 +292,42 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
     assert_eq!(info.model_sha256, run.identity.sha256);
 }
 
+/// The identity rule-baseline runs are keyed by.
+fn no_model() -> ModelIdentity {
+    ModelIdentity {
+        id: eval::runner::NO_MODEL.into(),
+        sha256: eval::runner::NO_MODEL.into(),
+    }
+}
+
+/// Runs the rule baseline (no model) on the first `limit` pairs, or a shard of them, into `dir`.
+fn baseline_run(dir: &Path, limit: usize, shard: Option<Shard>) -> eval::RunOutcome {
+    let selection = Selection {
+        limit: Some(limit),
+        shard,
+        ..Selection::default()
+    };
+    eval::run(
+        dataset(),
+        &config(dir, vec![System::RuleBaseline], selection),
+        Models {
+            generator: None,
+            databases: None,
+            judge: None,
+        },
+        &mut |_| {},
+    )
+    .unwrap()
+}
+
 #[test]
 fn shards_merged_equal_one_run() {
     // The baseline needs no model, so twelve pairs cost nothing; the merge logic is the same
     // for every system.
     let systems = vec![System::RuleBaseline];
-    let none = ModelIdentity {
-        id: eval::runner::NO_MODEL.into(),
-        sha256: eval::runner::NO_MODEL.into(),
-    };
+    let none = no_model();
     let run_into = |dir: &Path, shard: Option<Shard>| {
-        let selection = Selection {
-            limit: Some(12),
-            shard,
-            ..Selection::default()
-        };
-        let outcome = eval::run(
-            dataset(),
-            &config(dir, systems.clone(), selection),
-            Models {
-                generator: None,
-                databases: None,
-                judge: None,
-            },
-            &mut |_| {},
-        )
-        .unwrap();
+        let outcome = baseline_run(dir, 12, shard);
         eval::write_summary(
             dir,
             &run_info(&none, systems.clone(), outcome.selected_pairs),
@@ -407,4 +417,97 @@ fn a_torn_last_line_is_cut_off_and_redone() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("results.jsonl:2:"), "{err}");
+}
+
+/// The agreement plumbing, on the baseline (no model): labels that contradict the judge on
+/// three records give accuracy 9/12 and list exactly those three, a label of another prompt
+/// version is ignored, and a malformed label file is named. (These labels test the counting,
+/// not the judge: the judge's agreement with labels made by reading is in results/.)
+#[test]
+fn hand_labels_give_the_judges_agreement_and_list_the_disagreements() {
+    use retask::eval::labels::HandLabel;
+    let dir = tempfile::tempdir().unwrap();
+    let outcome = baseline_run(dir.path(), 12, None);
+    let info = run_info(
+        &no_model(),
+        vec![System::RuleBaseline],
+        outcome.selected_pairs,
+    );
+    let (records, _) = read_records(&dir.path().join(RESULTS_FILE)).unwrap();
+    assert_eq!(records.len(), 12);
+    let mut labels: Vec<HandLabel> = records
+        .iter()
+        .enumerate()
+        .map(|(i, r)| HandLabel {
+            key: r.key.clone(),
+            success: if i < 3 {
+                !r.verdict.success
+            } else {
+                r.verdict.success
+            },
+            failed: "procedure".into(),
+            reason: format!("label {i}"),
+        })
+        .collect();
+    let mut stale = labels[5].clone();
+    stale.key.prompt_hash = "an older prompt version".into();
+    labels.push(stale);
+    let labels_dir = tempfile::tempdir().unwrap();
+    let lines: Vec<String> = labels
+        .iter()
+        .map(|l| serde_json::to_string(l).unwrap())
+        .collect();
+    std::fs::write(labels_dir.path().join("test.jsonl"), lines.join("\n")).unwrap();
+
+    let summary = eval::write_summary(dir.path(), &info, Some(labels_dir.path())).unwrap();
+    let rule = &summary.agreement[0];
+    assert_eq!(rule.n, 12, "the stale label is not counted");
+    assert!((rule.accuracy - 9.0 / 12.0).abs() < 1e-12, "{rule:?}");
+    assert_eq!(rule.confusion.iter().sum::<usize>(), 12);
+    let listed: Vec<&str> = summary
+        .disagreements
+        .iter()
+        .map(|d| d.label_reason.as_str())
+        .collect();
+    assert_eq!(listed, ["label 0", "label 1", "label 2"]);
+    for (d, r) in summary.disagreements.iter().zip(&records) {
+        assert_eq!(d.pair_id, r.key.pair_id);
+        assert_eq!(d.judge_success, r.verdict.success);
+        assert_eq!(d.label_success, !r.verdict.success);
+    }
+    let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+    assert!(
+        md.contains("Where the rule judge and the labels disagree"),
+        "{md}"
+    );
+    assert!(md.contains(&records[0].key.pair_id), "{md}");
+
+    std::fs::write(labels_dir.path().join("bad.jsonl"), "{\"key\": 3}\n").unwrap();
+    let err = eval::write_summary(dir.path(), &info, Some(labels_dir.path()))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bad.jsonl"), "{err}");
+}
+
+/// `summarize --rejudge` on a run this build judged changes nothing; a verdict that is not
+/// this judge's (as after a judge fix) is put right, and everything else is kept.
+#[test]
+fn rejudging_restores_this_judges_verdicts_and_keeps_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    baseline_run(dir.path(), 6, None);
+    let path = dir.path().join(RESULTS_FILE);
+    let (judged, _) = read_records(&path).unwrap();
+    assert_eq!(eval::rejudge_dir(dataset(), dir.path()).unwrap(), 0);
+    assert_eq!(read_records(&path).unwrap().0, judged);
+
+    let mut tampered = judged.clone();
+    tampered[2].verdict.success = !tampered[2].verdict.success;
+    tampered[2]
+        .verdict
+        .grounded
+        .problems
+        .push("an old rule".into());
+    eval::results::replace_records(&path, &tampered).unwrap();
+    assert_eq!(eval::rejudge_dir(dataset(), dir.path()).unwrap(), 1);
+    assert_eq!(read_records(&path).unwrap().0, judged);
 }
