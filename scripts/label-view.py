@@ -43,7 +43,7 @@ def executor_line(execution):
         findings = list(step.get("findings", []))
         findings += [p["finding"] for p in step.get("primitives", []) if p.get("finding")]
         for finding in findings:
-            return (f'{good} of {len(steps)} steps executable; first failure at step '
+            return (f'{good} of {len(steps)} steps executable; first finding at step '
                     f'{step["step"]}: {finding["kind"]}: {finding["message"]}')
     if not execution.get("executable", False):
         return f"{good} of {len(steps)} steps executable"
