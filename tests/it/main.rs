@@ -27,6 +27,7 @@ mod remote_cli;
 mod remote_llama_server;
 mod report_browser;
 mod report_run;
+mod results_committed;
 mod retrieval_databases;
 mod retrieval_documents;
 mod serve_http;
