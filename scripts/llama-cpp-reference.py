@@ -2,6 +2,12 @@
 """Writes a next-token reference fixture for a GGUF model, computed by llama.cpp.
 
     scripts/llama-cpp-reference.py --server PATH/llama-server --model FILE.gguf --out FILE.json
+    scripts/llama-cpp-reference.py --server ... --model ... --out FILE.json --tokenize
+
+With `--tokenize` the fixture is llama.cpp's tokenization (BOS as the metadata says) of 270
+strings: 220 GoalStep step descriptions from data/records.jsonl (every k-th of the distinct
+ones, sorted) and 50 strings that stress a tokenizer (Unicode, whitespace runs, code, digits);
+tests/it/engine_tokenizer.rs checks ours against it.
 
 llama.cpp is the reference implementation of the GGUF formats and of these models' forward
 passes (candle-transformers' Gemma 3, for one, gates its MLP with the wrong activation). The
@@ -32,6 +38,22 @@ TEXTS = [
     "they are golden.",
 ]
 TOP = 10
+
+# Strings a tokenizer gets wrong first: leading/trailing/repeated whitespace, tabs and newlines,
+# accents and other scripts, emoji (multi-byte, some outside the BMP), digits and code.
+STRESS = [
+    "", " ", "  ", "\n", "\n\n\n", "\t", " \t \n ", "a", " a", "a ", "  two  spaces  ",
+    "Hello, world!", "HELLO WORLD", "hello\nworld", "line one\r\nline two", "tab\tseparated\tvalues",
+    "Crème brûlée à la française", "jalapeño piñata", "naïve café", "Größe Straße",
+    "日本語のテキスト", "中文文本测试", "한국어 텍스트", "Русский текст", "العربية",
+    "emoji 🍳🥚🔥", "👩‍🍳 cooks", "🇯🇵 flag", "math: ∑ x² ≤ ∞", "quotes “curly” ‘single’",
+    "3.14159", "1,000,000", "2026-12-16", "0x1F600", "12 eggs and 3 cups",
+    "fn main() { println!(\"hi\"); }", "for i in range(10):\n    print(i)",
+    "<html><body>x</body></html>", "{\"key\": [1, 2, 3]}", "a_b_c d-e-f g.h.i",
+    "C++ and C# and F#", "snake_case camelCase PascalCase", "path/to/file.txt", "user@example.com",
+    "https://example.com/a?b=c&d=e", "...!!!???", "—–-", "(parentheses) [brackets] {braces}",
+    "    indented four", "trailing newline\n",
+]
 
 
 def free_port():
@@ -78,6 +100,8 @@ def main():
     ap.add_argument("--server", required=True, help="llama-server binary")
     ap.add_argument("--model", required=True, help="GGUF file")
     ap.add_argument("--out", required=True, help="fixture to write (JSON)")
+    ap.add_argument("--tokenize", action="store_true",
+                    help="write llama.cpp's tokenization of 270 strings instead")
     args = ap.parse_args()
 
     port = free_port()
@@ -90,6 +114,9 @@ def main():
     )
     try:
         wait_healthy(base, proc)
+        if args.tokenize:
+            write_tokenization(base, args)
+            return
         cases = []
         for text in TEXTS:
             tokens = post(base, "/tokenize", {"content": text, "add_special": True})["tokens"]
@@ -125,6 +152,38 @@ def main():
         json.dump(fixture, f, indent=1)
         f.write("\n")
     print(f"wrote {args.out}: {sum(len(c['next']) for c in cases)} positions")
+
+
+def tokenization_strings():
+    root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+    steps = set()
+    with open(os.path.join(root, "data", "records.jsonl"), encoding="utf-8") as f:
+        for line in f:
+            for step in json.loads(line)["steps"]:
+                steps.add(step["description"])
+    steps = sorted(steps)
+    every = max(1, len(steps) // 220)
+    return steps[::every][:220] + STRESS
+
+
+def write_tokenization(base, args):
+    cases = []
+    for text in tokenization_strings():
+        tokens = post(base, "/tokenize", {"content": text, "add_special": True})["tokens"]
+        cases.append({"text": text, "tokens": tokens})
+    fixture = {
+        "about": "llama.cpp's tokenization (add_special: BOS as the metadata says) of GoalStep "
+                 "step descriptions and stress strings, by scripts/llama-cpp-reference.py "
+                 "--tokenize",
+        "model_file": os.path.basename(args.model),
+        "model_sha256": sha256(args.model),
+        "llama_cpp": "llama-cpp-python 0.3.36 sdist (ggml-org/llama.cpp@0c1e57098), CPU build",
+        "cases": cases,
+    }
+    with open(args.out, "w", encoding="utf-8") as f:
+        json.dump(fixture, f, indent=1, ensure_ascii=False)
+        f.write("\n")
+    print(f"wrote {args.out}: {len(cases)} strings")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ mod engine_batch;
 mod engine_batch_prefix;
 mod engine_models;
 mod engine_reference;
+mod engine_tokenizer;
 mod eval_judge;
 mod eval_run;
 mod index_vector;
