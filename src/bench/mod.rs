@@ -1,10 +1,12 @@
 //! `retask bench` as a library: measure models × thread counts, each in a child process of the
 //! `retask` binary (thread pools are sized once per process), optionally beside llama.cpp's
-//! `llama-bench` on the same file, and format the rows as a table or JSON lines.
+//! `llama-bench` on the same file, with the decode ceiling a read pass over the weights allows
+//! ([`floor`]), and format the rows as a table or JSON lines.
 //!
 //! The in-process measurement itself is [`crate::engine::bench`]; this module only plans the
 //! runs, starts the child processes and collects their results.
 
+pub mod floor;
 pub mod llama_cpp;
 
 use crate::backend::{self, ModelSpec};
@@ -39,6 +41,8 @@ pub struct BenchRow {
     pub llama_cpp: Option<LlamaBenchFigures>,
     /// llama-batched-bench at the same batch sizes (empty when it did not run).
     pub llama_cpp_batched: Vec<LlamaBatchedFigures>,
+    /// The decode ceiling a read pass over the weights allows at this thread count.
+    pub floor: Option<floor::DecodeFloor>,
 }
 
 /// Why a benchmark could not run.
@@ -113,10 +117,17 @@ pub fn run_plan(
                 }
                 _ => Vec::new(),
             };
+            progress(&format!(
+                "read bandwidth over {model}'s size at {threads} thread(s)"
+            ));
+            let floor = std::fs::metadata(&resolved.path)
+                .ok()
+                .map(|m| floor::measure(m.len(), threads));
             rows.push(BenchRow {
                 result,
                 llama_cpp,
                 llama_cpp_batched,
+                floor,
             });
         }
     }
@@ -202,6 +213,12 @@ pub fn json_row(row: &BenchRow) -> Value {
         value["llama_cpp_prompt_tps"] = json!(x.prompt_tps.mean);
         value["llama_cpp_decode_tps"] = json!(x.decode_tps.mean);
     }
+    if let Some(f) = &row.floor {
+        value["weight_bytes"] = json!(f.weight_bytes);
+        value["read_gbps"] = json!(f.read_gbps);
+        value["decode_ceiling_tps"] = json!(f.ceiling_tps);
+        value["decode_share_of_ceiling"] = json!(r.decode_tps.mean / f.ceiling_tps);
+    }
     value
 }
 
@@ -271,6 +288,7 @@ pub fn batch_table(rows: &[BenchRow]) -> String {
 pub fn table(rows: &[BenchRow]) -> String {
     let with_ref = rows.iter().any(|r| r.llama_cpp.is_some());
     let with_json = rows.iter().any(|r| r.result.constrained.is_some());
+    let with_floor = rows.iter().any(|r| r.floor.is_some());
     let mut header = format!(
         "{:<28} {:>7} {:>18} {:>18}",
         "model", "threads", "pp tok/s", "tg tok/s"
@@ -285,6 +303,12 @@ pub fn table(rows: &[BenchRow]) -> String {
         header += &format!(
             " {:>12} {:>12} {:>9} {:>9} {:>9}",
             "chat tg", "json tg", "mask µs", "p99 µs", "overhead"
+        );
+    }
+    if with_floor {
+        header += &format!(
+            " {:>10} {:>12} {:>9}",
+            "read GB/s", "tg ceiling", "of ceil."
         );
     }
     let mut out = header + "\n";
@@ -320,6 +344,16 @@ pub fn table(rows: &[BenchRow]) -> String {
                 c.mask_us_mean,
                 c.mask_us_p99,
                 c.constraint_share * 100.0
+            );
+        } else if with_json {
+            line += &format!(" {:>12} {:>12} {:>9} {:>9} {:>9}", "-", "-", "-", "-", "-");
+        }
+        if let Some(f) = &row.floor {
+            line += &format!(
+                " {:>10.1} {:>12.1} {:>8.0}%",
+                f.read_gbps,
+                f.ceiling_tps,
+                100.0 * r.decode_tps.mean / f.ceiling_tps
             );
         }
         out += &line;

@@ -6,6 +6,7 @@
 mod support;
 
 mod architecture;
+mod bench_cli;
 mod data_build;
 mod data_files;
 mod data_floor;
