@@ -12,7 +12,7 @@
 //!   performed step lists its id, its text names it or a shorter form of its name (`pan` for
 //!   `frying pan`, `oil` for `olive oil`), or the step's verb needs what the object affords: a
 //!   cook verb uses G_t's heat sources, wash and fill its water, cut its cutting tools (the
-//!   executor's needs, [`crate::eval::activity`]). A reader takes "toast the bread in the pan"
+//!   executor's needs, [`crate::eval::activity`]), season its seasonings (the lexicon's class). A reader takes "toast the bread in the pan"
 //!   to use the stove; hand labels showed a judge that asked for the stove by name rejecting
 //!   transfers every reader accepted.
 //! - **executable** — the decomposed plan passes the executor: every step executable, at least
@@ -30,6 +30,7 @@ use crate::eval::activity::{action_of, affordances, need};
 use crate::eval::record::{Criterion, ExecVerdict, RoleFill, RolesVerdict, Verdict};
 use crate::eval::text::{heads, mentions, words};
 use crate::transfer::executor::Execution;
+use crate::transfer::plan::ActionGroup;
 use crate::transfer::scene::Scene;
 use crate::transfer::stages::TargetSequence;
 use std::collections::{BTreeMap, BTreeSet};
@@ -144,7 +145,17 @@ impl<'a> Judge<'a> {
                 }
             }
             for word in words(&step.text) {
-                let Some((_, affords)) = action_of(&word).and_then(|a| need(a.group())) else {
+                let Some(group) = action_of(&word).map(|a| a.group()) else {
+                    continue;
+                };
+                if group == ActionGroup::Season {
+                    // "Season the vegetables" uses a seasoning, which no affordance names:
+                    // the lexicon's seasoning class does.
+                    for node in target.nodes.iter().filter(|n| self.is_seasoning(&n.name)) {
+                        used.insert(node.name.clone());
+                    }
+                }
+                let Some((_, affords)) = need(group) else {
                     continue;
                 };
                 for node in target.nodes.iter().filter(|n| affords(&affordances(n))) {
@@ -153,6 +164,13 @@ impl<'a> Judge<'a> {
             }
         }
         used
+    }
+
+    fn is_seasoning(&self, name: &str) -> bool {
+        self.dataset
+            .lexicon
+            .class_path(name)
+            .is_some_and(|path| path.starts_with("ingredient/seasoning/"))
     }
 
     /// Roles: see the module docs.
