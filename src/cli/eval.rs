@@ -2,6 +2,7 @@
 
 use super::common::{open_databases, DataArgs, ModelArgs};
 use anyhow::{bail, Context};
+use std::io::IsTerminal;
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::backend::{self, ModelSpec};
 use retask::engine::{SamplingOptions, TextGenerator};
@@ -264,6 +265,10 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
     );
     let started = std::time::Instant::now();
     let mut first_made: Option<(std::time::Instant, usize)> = None;
+    // A bar draws nothing into a log file (nohup, CI, Slurm): there, a plain line at most
+    // every 10 s (and at the end) says how far the run is.
+    let plain_progress = !std::io::stderr().is_terminal();
+    let mut last_logged: Option<std::time::Instant> = None;
     let outcome = eval::run(
         &dataset,
         &config,
@@ -282,7 +287,7 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
             if p.made > 0 && first_made.is_none() {
                 first_made = Some((std::time::Instant::now(), p.done));
             }
-            bar.set_message(if p.feasible > 0 {
+            let message = if p.feasible > 0 {
                 format!(
                     "success {:.1}% of {} feasible",
                     100.0 * p.successes as f64 / p.feasible as f64,
@@ -290,7 +295,18 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
                 )
             } else {
                 "no feasible pair judged yet".to_owned()
-            });
+            };
+            let due = last_logged.is_none_or(|t| t.elapsed().as_secs() >= 10);
+            if plain_progress && (due || p.done == p.total) {
+                last_logged = Some(std::time::Instant::now());
+                eprintln!(
+                    "eval: {}/{} records after {:.0} s, {message}",
+                    p.done,
+                    p.total,
+                    started.elapsed().as_secs_f64()
+                );
+            }
+            bar.set_message(message);
         },
     )?;
     bar.finish_and_clear();
