@@ -2,7 +2,6 @@
 
 use super::common::{open_databases, DataArgs, ModelArgs};
 use anyhow::{bail, Context};
-use std::io::IsTerminal;
 use indicatif::{ProgressBar, ProgressStyle};
 use retask::backend::{self, ModelSpec};
 use retask::engine::{SamplingOptions, TextGenerator};
@@ -13,6 +12,7 @@ use retask::eval::{
 use retask::store::DEFAULT_EMBEDDER;
 use retask::transfer::pipeline::TransferOptions;
 use retask::transfer::rag::RetrievalOptions;
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
