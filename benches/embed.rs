@@ -137,7 +137,7 @@ fn breakdown(embedder: &BertEmbedder, texts: &[&str]) {
     let per_call = |calls_per_s: f64| 1e3 / calls_per_s;
     let tokenize = rate(1, || drop(embedder.tokenize(texts).unwrap()));
     let (ids, _) = embedder.tokenize(texts).unwrap();
-    let encode = rate(1, || drop(embedder.embed_tokens(&ids)));
+    let encode = rate(1, || drop(embedder.embed_tokens(&ids).unwrap()));
     let tokens: usize = ids.iter().map(Vec::len).sum();
     println!(
         "batch {} on 1 thread: {tokens} tokens (no padding); tokenise {:.2} ms, encoder + pooling {:.2} ms",

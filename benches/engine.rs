@@ -56,8 +56,8 @@ fn kernels() {
             let mut xq = Activations::default();
             let mut out = vec![0f32; m * n];
             let t_ours = time_us(reps, || {
-                xq.set(&x, m, k, &[format.act_kind()]);
-                ours.matmul(&xq, &mut out);
+                xq.set(&x, m, k, &[format.act_kind()]).unwrap();
+                ours.matmul(&xq, &mut out).unwrap();
             });
             let t_candle = time_us(reps, || {
                 let _ = theirs.forward(&xt).unwrap();

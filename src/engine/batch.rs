@@ -210,7 +210,17 @@ impl<'m> Session<'m> {
                 continue;
             }
             let step_started = Instant::now();
-            let row = self.logits.row_mut(logits_row);
+            let Some(row) = self.logits.row_mut(logits_row) else {
+                finished.push((
+                    i,
+                    None,
+                    Some(EngineError::Options(format!(
+                        "the forward pass returned {logits_row} rows of logits, fewer than the \
+                         sequences that asked for them"
+                    ))),
+                ));
+                continue;
+            };
             logits_row += 1;
             let vocab = row.len().min(self.allowed.len());
             let outcome = seq.advance(
@@ -532,6 +542,22 @@ mod tests {
         let (_, text, stopped) = stream(&["bb", "abc"], &["xxab", "c bb"]);
         assert!(stopped);
         assert_eq!(text, "xx");
+    }
+
+    #[test]
+    fn each_search_reads_only_the_new_text_and_the_overlap_before_it() {
+        let scan = StopScan::new(&["STOP".to_string()]);
+        // A stop string wholly inside the text searched before is not looked at again (a
+        // stream stops at the first one, so none can be there): the search starts three
+        // bytes (the longest stop string less one) before the new text.
+        let text = format!("{}STOP{}", "x".repeat(1000), "y".repeat(1000));
+        assert_eq!(scan.find(&text, text.len() - 1), None);
+        assert_eq!(scan.find(&text, 1004), None);
+        assert_eq!(scan.find(&text, 1003), Some(1000));
+        assert_eq!(scan.find(&text, 1001), Some(1000));
+        // What is held back depends only on the last few bytes, however long the text.
+        assert_eq!(scan.held_back(&format!("{text}ST")), 2);
+        assert_eq!(scan.held_back(&format!("{text}SX")), 0);
     }
 
     #[test]

@@ -359,9 +359,9 @@ impl KvCache {
         self.len += n;
     }
 
-    /// Slots allocated per head in `layer` (tests).
+    /// Slots allocated per head in `layer` (tests; 0 for a layer the cache does not have).
     pub fn slots(&self, layer: usize) -> usize {
-        self.layers[layer].slots
+        self.layers.get(layer).map_or(0, |l| l.slots)
     }
 }
 

@@ -14,7 +14,7 @@
 
 use super::batch::{Event, Session};
 use super::chat::{ChatTemplate, Message};
-use super::error::Result;
+use super::error::{EngineError, Result};
 use super::gguf::GgufFile;
 use super::kv_cache::KvCache;
 use super::models::{self, CausalLm, Logits, ModelInfo, SeqInput};
@@ -216,12 +216,28 @@ pub struct Llm {
 impl Llm {
     /// Loads a GGUF model file; `id` names it in statistics and logs.
     pub fn load(path: &Path, id: &str, options: &LoadOptions) -> Result<Llm> {
-        let mut gguf = GgufFile::open(path)?;
+        Llm::from_gguf(GgufFile::open(path)?, id, options)
+    }
+
+    /// Loads the model of an opened GGUF file (e.g. one held in memory).
+    pub fn from_gguf(mut gguf: GgufFile, id: &str, options: &LoadOptions) -> Result<Llm> {
         let tokenizer = Tokenizer::from_gguf(&gguf, options.tokenizer_json.as_deref())?;
         let config = models::LoadConfig {
             dequantize: options.dequantize,
         };
         let model = models::load(&mut gguf, &config)?;
+        let rows = model.info().vocab_size;
+        if tokenizer.vocab_size() > rows {
+            return Err(EngineError::Tensor {
+                path: gguf.path().to_owned(),
+                name: "output.weight".into(),
+                problem: format!(
+                    "(or token_embd.weight) has {rows} rows but tokenizer.ggml.tokens lists {} \
+                     tokens: every token needs a row; the file is broken, download it again",
+                    tokenizer.vocab_size()
+                ),
+            });
+        }
         let arch = model.info().architecture.clone();
         let template_src = gguf.string("tokenizer.chat_template").ok();
         let piece = |id: Option<u32>| id.and_then(|i| tokenizer.piece(i)).unwrap_or("").to_owned();

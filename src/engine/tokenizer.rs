@@ -78,32 +78,56 @@ impl Tokenizer {
                 pieces.len()
             )));
         }
-        let opt_id = |key: &str| -> Result<Option<u32>> {
+        // llama.cpp's defaults when a key is missing (llama-vocab.cpp, `llama_vocab::impl::load`):
+        // SentencePiece ("llama") vocabularies add BOS and a space prefix and have <unk>, <s>,
+        // </s> at 0, 1, 2 (older Llama 2 and Mistral files rely on them); byte-level BPE
+        // vocabularies add no space prefix, and BOS only with Llama 3's pre-tokenizer (and a few
+        // others').
+        let spm = model == "llama";
+        let pre = gguf.string_opt("tokenizer.ggml.pre")?;
+        let bpe_bos_pre = matches!(
+            pre.as_deref(),
+            Some(
+                "llama3"
+                    | "llama-v3"
+                    | "llama-bpe"
+                    | "falcon3"
+                    | "falcon-h1"
+                    | "pixtral"
+                    | "midm-2.0"
+                    | "lfm2"
+                    | "jina-v5-nano"
+                    | "tekken"
+                    | "chameleon"
+            )
+        );
+        // As llama.cpp: a default id outside the vocabulary is no id, and an id in the file
+        // outside it falls back to the default.
+        let in_vocab = |id: u64| (id < pieces.len() as u64).then_some(id as u32);
+        let special_id = |key: &str, default: Option<u32>| -> Result<Option<u32>> {
+            let default = default.and_then(|d| in_vocab(d as u64));
             Ok(match gguf.get(key) {
-                Some(_) => Some(gguf.usize(key)? as u32),
-                None => None,
+                Some(_) => in_vocab(gguf.usize(key)? as u64).or(default),
+                None => default,
             })
         };
-        // llama.cpp's defaults when a key is missing: SentencePiece ("llama") vocabularies add
-        // BOS and a space prefix and have <unk>, <s>, </s> at 0, 1, 2 (older Llama 2 and
-        // Mistral files rely on them); byte-level BPE vocabularies add neither.
-        let spm = model == "llama";
-        let default_id = |id: u32| (spm && (id as usize) < pieces.len()).then_some(id);
-        let bos = opt_id("tokenizer.ggml.bos_token_id")?.or(default_id(1));
-        let eos = opt_id("tokenizer.ggml.eos_token_id")?.or(default_id(2));
-        let unk = opt_id("tokenizer.ggml.unknown_token_id")?.or(default_id(0));
+        let spm_default = |id: u32| spm.then_some(id);
+        let bos = special_id("tokenizer.ggml.bos_token_id", spm_default(1))?;
+        let eos = special_id("tokenizer.ggml.eos_token_id", spm_default(2))?;
+        let unk = special_id("tokenizer.ggml.unknown_token_id", spm_default(0))?;
         let add_space_prefix = gguf.bool_or("tokenizer.ggml.add_space_prefix", spm)?;
-        let add_bos = gguf.bool_or("tokenizer.ggml.add_bos_token", spm)?;
+        let add_bos = gguf.bool_or(
+            "tokenizer.ggml.add_bos_token",
+            spm || (model == "gpt2" && bpe_bos_pre),
+        )?;
 
         let (kind, mut inner) = match model.as_str() {
             "gpt2" => {
                 let merges = gguf.strings("tokenizer.ggml.merges")?;
-                let pre = gguf
-                    .string("tokenizer.ggml.pre")
-                    .unwrap_or_else(|_| "default".into());
+                let pre = pre.as_deref().unwrap_or("default");
                 (
                     VocabKind::ByteLevelBpe,
-                    byte_level_bpe(&pieces, &merges, &pre)?,
+                    byte_level_bpe(&pieces, &merges, pre)?,
                 )
             }
             "llama" => {

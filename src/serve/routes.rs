@@ -364,7 +364,7 @@ pub async fn embeddings(
         let refs: Vec<&str> = texts.iter().map(String::as_str).collect();
         let (ids, _truncated) = embedder.tokenize(&refs)?;
         let tokens: usize = ids.iter().map(Vec::len).sum();
-        Ok::<_, crate::engine::embed::EmbedError>((embedder.embed_tokens(&ids), tokens))
+        Ok::<_, crate::engine::embed::EmbedError>((embedder.embed_tokens(&ids)?, tokens))
     })
     .await;
     app.embeddings_in_flight.fetch_sub(1, Ordering::SeqCst);

@@ -5,7 +5,7 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
-use candle_core::quantized::gguf_file;
+use crate::engine::gguf::read_header;
 
 use super::error::StoreError;
 use super::manifest::{ModelKind, EMBEDDER_FILES};
@@ -18,8 +18,11 @@ pub fn gguf_architecture(path: &Path) -> Result<String, StoreError> {
         reason,
     };
     let file = File::open(path).map_err(StoreError::io("cannot open", path))?;
-    let content =
-        gguf_file::Content::read(&mut BufReader::new(file)).map_err(|e| not_gguf(e.to_string()))?;
+    let len = file
+        .metadata()
+        .map_err(StoreError::io("cannot inspect", path))?
+        .len();
+    let content = read_header(&mut BufReader::new(file), len).map_err(not_gguf)?;
     match content.metadata.get("general.architecture") {
         Some(value) => value
             .to_string()

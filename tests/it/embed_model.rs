@@ -184,3 +184,35 @@ fn sentence_transformers_side_files_set_the_limit_and_pooling() {
     let (ids, truncated) = embedder.tokenize(&[long, "short"]).unwrap();
     assert_eq!((ids[0].len(), truncated), (16, vec![0]));
 }
+
+#[test]
+fn token_ids_the_model_cannot_embed_are_an_error_naming_the_text() {
+    let embedder = default_embedder(1);
+    let (mut ids, _) = embedder.tokenize(&["Chop", "Add 2 cups of flour"]).unwrap();
+    assert_eq!(embedder.embed_tokens(&ids).unwrap().len(), 2);
+    let vocab = embedder.config().vocab_size as u32;
+    ids[1][1] = vocab;
+    let err = embedder.embed_tokens(&ids).unwrap_err();
+    assert!(
+        matches!(err, EmbedError::Tokens { index: 1, .. }),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains(&vocab.to_string()), "{err}");
+    let too_long = vec![vec![101u32; embedder.max_tokens() + 1]];
+    let err = embedder.embed_tokens(&too_long).unwrap_err();
+    assert!(err.to_string().contains("tokens"), "{err}");
+    assert!(embedder.embed_tokens(&[vec![]]).is_err());
+}
+
+#[test]
+fn a_config_with_a_zero_width_is_rejected_with_the_field() {
+    let dir = model_with_config_edit("\"intermediate_size\": 1536", "\"intermediate_size\": 0");
+    let err = BertEmbedder::load(dir.path(), 1)
+        .err()
+        .expect("load must fail");
+    let message = err.to_string();
+    assert!(
+        message.contains("config.json") && message.contains("intermediate_size"),
+        "{message}"
+    );
+}

@@ -359,7 +359,7 @@ fn batched_forward_matches_single_sequences_bit_for_bit() {
         for (i, tokens) in token_lists.iter().enumerate() {
             assert_eq!(
                 batched.row(i),
-                &last_logits(llm, tokens)[..],
+                Some(&last_logits(llm, tokens)[..]),
                 "sequence {i}"
             );
         }
@@ -375,7 +375,7 @@ fn batched_forward_matches_single_sequences_bit_for_bit() {
         for (i, c) in copies.iter_mut().enumerate() {
             assert_eq!(
                 batched.row(i),
-                &llm.model().forward_one(&next[i], c).unwrap()[..]
+                Some(&llm.model().forward_one(&next[i], c).unwrap()[..])
             );
         }
     }
@@ -518,9 +518,10 @@ fn our_matrix_products_are_as_accurate_as_candles() {
                 .collect();
             let matrix = Matrix::new(format, n, k, &qt.data().unwrap(), Isa::detect()).unwrap();
             let mut acts = Activations::default();
-            acts.set(&x, m, k, &[ActKind::F32, ActKind::Q8, ActKind::Q8K]);
+            acts.set(&x, m, k, &[ActKind::F32, ActKind::Q8, ActKind::Q8K])
+                .unwrap();
             let mut ours = vec![0f32; m * n];
-            matrix.matmul(&acts, &mut ours);
+            matrix.matmul(&acts, &mut ours).unwrap();
             let w = qt
                 .dequantize(&Device::Cpu)
                 .unwrap()

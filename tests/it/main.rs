@@ -17,6 +17,7 @@ mod embed_model;
 mod embed_reference;
 mod engine_batch;
 mod engine_batch_prefix;
+mod engine_gguf;
 mod engine_models;
 mod engine_reference;
 mod eval_judge;

@@ -100,6 +100,15 @@ impl BertConfig {
         if self.type_vocab_size == 0 {
             return Err(bad("type_vocab_size", "must be at least 1".into()));
         }
+        for (field, value) in [
+            ("vocab_size", self.vocab_size),
+            ("intermediate_size", self.intermediate_size),
+            ("max_position_embeddings", self.max_position_embeddings),
+        ] {
+            if value == 0 {
+                return Err(bad(field, "must be at least 1".into()));
+            }
+        }
         Ok(())
     }
 

@@ -113,6 +113,11 @@ impl BertEmbedder {
         self.pooling
     }
 
+    /// The encoder's `config.json`.
+    pub fn config(&self) -> &BertConfig {
+        self.model.config()
+    }
+
     pub fn threads(&self) -> usize {
         self.threads
     }
@@ -149,8 +154,27 @@ impl BertEmbedder {
         ))
     }
 
-    /// Embeds already tokenised texts (as returned by [`Self::tokenize`]).
-    pub fn embed_tokens(&self, token_ids: &[Vec<u32>]) -> Vec<Vec<f32>> {
+    /// Embeds already tokenised texts (as returned by [`Self::tokenize`]). Each must have at
+    /// least one and at most [`Self::max_tokens`] ids, all inside the model's vocabulary.
+    pub fn embed_tokens(&self, token_ids: &[Vec<u32>]) -> Result<Vec<Vec<f32>>, EmbedError> {
+        let config = self.model.config();
+        for (index, ids) in token_ids.iter().enumerate() {
+            let bad = |message: String| EmbedError::Tokens { index, message };
+            if ids.is_empty() || ids.len() > self.max_tokens {
+                return Err(bad(format!(
+                    "it has {} tokens; 1 to {} are possible (tokenize() truncates to that)",
+                    ids.len(),
+                    self.max_tokens
+                )));
+            }
+            if let Some(&id) = ids.iter().find(|&&id| id as usize >= config.vocab_size) {
+                return Err(bad(format!(
+                    "token id {id} is outside the model's vocabulary of {} (config.json \
+                     vocab_size); were the ids made by this model's tokenizer?",
+                    config.vocab_size
+                )));
+            }
+        }
         let mut vectors = Vec::with_capacity(token_ids.len());
         self.pool.install(|| {
             for pass in passes(token_ids, MAX_TOKENS_PER_PASS) {
@@ -173,7 +197,7 @@ impl BertEmbedder {
                 }
             }
         });
-        vectors
+        Ok(vectors)
     }
 
     /// One encoder pass over packed sequences, pooled and normalised.
@@ -205,7 +229,7 @@ impl Embedder for BertEmbedder {
     fn embed_batch(&self, texts: &[&str]) -> Result<Embeddings, EmbedError> {
         let (token_ids, truncated) = self.tokenize(texts)?;
         Ok(Embeddings {
-            vectors: self.embed_tokens(&token_ids),
+            vectors: self.embed_tokens(&token_ids)?,
             truncated,
         })
     }
@@ -306,7 +330,7 @@ fn read_max_tokens(dir: &Path, config: &BertConfig) -> Result<usize, EmbedError>
     let path = dir.join("sentence_bert_config.json");
     let declared = read_json::<SentenceBertConfig>(&path)?.and_then(|c| c.max_seq_length);
     match declared {
-        Some(0) => Err(EmbedError::Config {
+        Some(n) if n < 2 => Err(EmbedError::Config {
             path,
             field: "max_seq_length",
             message: "must be at least 2 (for [CLS] and [SEP])".into(),

@@ -109,6 +109,8 @@ pub enum EmbedError {
     Tokenizer { path: PathBuf, message: String },
     #[error("cannot tokenise text #{index}: {message}")]
     Encode { index: usize, message: String },
+    #[error("the token ids of text #{index} cannot be embedded: {message}")]
+    Tokens { index: usize, message: String },
     #[error("cannot start {threads} embedding threads: {message}")]
     Threads { threads: usize, message: String },
     /// An [`Embedder`] other than the local encoder (e.g. a remote server) failed; the source

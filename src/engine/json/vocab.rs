@@ -13,6 +13,10 @@
 use crate::engine::tokenizer::Tokenizer;
 use toktrie::{TokRxInfo, TokTrie, TokenId, TokenizerEnv};
 
+/// The most ids and the longest token (in bytes) `toktrie` can hold.
+const MAX_VOCAB: usize = 1 << 21;
+const MAX_TOKEN_BYTES: usize = 1024;
+
 /// The bytes token `id` has in the trie: its text, or `0xFF` + its name for a marker.
 pub fn trie_token_bytes(tokenizer: &Tokenizer, id: u32) -> Vec<u8> {
     let text = tokenizer.token_bytes(id);
@@ -62,9 +66,22 @@ impl EngineTokEnv {
                 "stop token {bad} is outside the vocabulary ({vocab_size} ids)"
             ));
         }
+        // toktrie asserts (panics) past these: its nodes hold 1024 parents and ids of 22 bits.
+        if vocab_size > MAX_VOCAB {
+            return Err(format!(
+                "the vocabulary has {vocab_size} ids; the grammar engine handles at most {MAX_VOCAB}"
+            ));
+        }
         let words: Vec<Vec<u8>> = (0..vocab_size as u32)
             .map(|id| trie_token_bytes(tokenizer, id))
             .collect();
+        if let Some(id) = words.iter().position(|w| w.len() > MAX_TOKEN_BYTES) {
+            return Err(format!(
+                "token {id} is {} bytes long; the grammar engine handles tokens of at most \
+                 {MAX_TOKEN_BYTES} bytes",
+                words[id].len()
+            ));
+        }
         let info = TokRxInfo {
             vocab_size: vocab_size as u32,
             tok_eos: eos,

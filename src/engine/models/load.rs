@@ -15,6 +15,11 @@ use candle_core::Device;
 /// and caches grow only with use.
 pub const MAX_CONTEXT: usize = 32_768;
 
+/// The widest embedding or MLP and the most attention heads a file may declare: far beyond
+/// any model a CPU runs, small enough that no product of them overflows.
+const MAX_WIDTH: usize = 1 << 20;
+const MAX_HEADS: usize = 1 << 12;
+
 /// How to load weights.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct LoadConfig {
@@ -54,11 +59,14 @@ impl BaseHyper {
         let key = |k: &str| format!("{arch}.{k}");
         let hidden = gguf.usize(&key("embedding_length"))?;
         let heads = gguf.usize(&key("attention.head_count"))?;
-        if hidden == 0 || heads == 0 {
+        if hidden == 0 || heads == 0 || hidden > MAX_WIDTH || heads > MAX_HEADS {
             return Err(bad_meta(
                 gguf,
                 &key("embedding_length"),
-                "and attention.head_count must be positive".into(),
+                format!(
+                    "is {hidden} and attention.head_count {heads}: both must be positive, at \
+                     most {MAX_WIDTH} and {MAX_HEADS}"
+                ),
             ));
         }
         let kv_heads = gguf.usize_or(&key("attention.head_count_kv"), heads)?;
@@ -90,6 +98,13 @@ impl BaseHyper {
             return Err(bad_meta(gguf, &key("context_length"), "is 0".into()));
         }
         let ffn = gguf.usize_or(&key("feed_forward_length"), 0)?;
+        if ffn > MAX_WIDTH {
+            return Err(bad_meta(
+                gguf,
+                &key("feed_forward_length"),
+                format!("is {ffn}, more than {MAX_WIDTH}"),
+            ));
+        }
         Ok(BaseHyper {
             info: ModelInfo {
                 architecture: arch.to_owned(),
@@ -121,7 +136,7 @@ pub fn rope(
 ) -> Result<Rope> {
     let mut rope = Rope::new(dims, base, layout);
     let scaling_key = format!("{arch}.rope.scaling.type");
-    let scaling = gguf.string(&scaling_key).ok();
+    let scaling = gguf.string_opt(&scaling_key)?;
     let factor = gguf.f32_or(&format!("{arch}.rope.scaling.factor"), 1.0)?;
     match scaling.as_deref() {
         None | Some("none") => {}
@@ -425,6 +440,13 @@ pub fn assemble(
         output_norm,
         config.kv_precision(),
     )
+    .map_err(|e| match e {
+        EngineError::Options(reason) => EngineError::BadGguf {
+            path: gguf.path().to_owned(),
+            reason,
+        },
+        e => e,
+    })
 }
 
 /// A model whose layers all share one RoPE, attend to the whole context and use SiLU

@@ -93,19 +93,20 @@ impl Logits {
         self.vocab
     }
 
-    /// The logits of the `i`-th sequence that asked for them.
-    pub fn row(&self, i: usize) -> &[f32] {
-        assert!(i < self.rows, "logits row {i} of {}", self.rows);
-        &self.data[i * self.vocab..(i + 1) * self.vocab]
+    /// The logits of the `i`-th sequence that asked for them (`None` past the last).
+    pub fn row(&self, i: usize) -> Option<&[f32]> {
+        (i < self.rows).then(|| &self.data[i * self.vocab..(i + 1) * self.vocab])
     }
 
-    pub fn row_mut(&mut self, i: usize) -> &mut [f32] {
-        assert!(i < self.rows, "logits row {i} of {}", self.rows);
-        &mut self.data[i * self.vocab..(i + 1) * self.vocab]
+    pub fn row_mut(&mut self, i: usize) -> Option<&mut [f32]> {
+        (i < self.rows).then(|| &mut self.data[i * self.vocab..(i + 1) * self.vocab])
     }
 
     pub fn to_vec2(&self) -> Vec<Vec<f32>> {
-        (0..self.rows).map(|i| self.row(i).to_vec()).collect()
+        self.data[..self.rows * self.vocab]
+            .chunks(self.vocab.max(1))
+            .map(<[f32]>::to_vec)
+            .collect()
     }
 }
 
@@ -126,7 +127,10 @@ pub trait CausalLm: Send + Sync {
     fn forward_one(&self, tokens: &[u32], cache: &mut KvCache) -> Result<Vec<f32>> {
         let mut logits = Logits::default();
         self.forward(&mut [SeqInput::new(tokens, cache)], &mut logits)?;
-        Ok(logits.row(0).to_vec())
+        logits
+            .row(0)
+            .map(<[f32]>::to_vec)
+            .ok_or_else(|| EngineError::Options("the forward pass returned no logits".into()))
     }
 }
 

@@ -194,6 +194,14 @@ impl Transformer {
         kv_precision: KvPrecision,
     ) -> Result<Transformer> {
         let mut hyper = hyper;
+        if let Some(out) = output.as_ref().filter(|o| o.rows() != embedding.rows()) {
+            return Err(EngineError::Options(format!(
+                "the output head has {} rows but the token embedding {}: both must cover the \
+                 same vocabulary",
+                out.rows(),
+                embedding.rows()
+            )));
+        }
         let head = output.as_ref().unwrap_or(&embedding);
         hyper.info.vocab_size = head.rows();
         let mut kinds = InputKinds::default();
@@ -227,10 +235,17 @@ impl Transformer {
         hyper.info.weight_bytes = bytes;
         for (i, layer) in layers.iter().enumerate() {
             let align = block_align(&kinds.ffn);
-            if layer.ffn % align != 0 || layer.rope >= ropes.len() {
+            if layer.ffn % align != 0 {
                 return Err(EngineError::Options(format!(
                     "layer {i}: MLP width {} is not a multiple of {align}",
                     layer.ffn
+                )));
+            }
+            if layer.rope >= ropes.len() {
+                return Err(EngineError::Options(format!(
+                    "layer {i} uses RoPE {} of {}",
+                    layer.rope,
+                    ropes.len()
                 )));
             }
         }
@@ -516,7 +531,10 @@ impl Pass<'_> {
                 let info_r = s.rows[r];
                 let token = self.tokens[info_r.seq][info_r.pos - s.seqs[info_r.seq].start] as usize;
                 let x = s.x.slice_mut(r * hidden..(r + 1) * hidden);
-                model.embedding.dequantize_row(token, x);
+                // Token ids were checked against the vocabulary (the embedding's rows) in
+                // `validate`.
+                let looked_up = model.embedding.dequantize_row(token, x);
+                debug_assert!(looked_up.is_ok(), "{looked_up:?}");
                 if let Some(scale) = model.hyper.embedding_scale {
                     x.iter_mut().for_each(|v| *v *= scale);
                 }

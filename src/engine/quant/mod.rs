@@ -242,6 +242,24 @@ pub enum MatrixError {
     },
     #[error("has a bias of {got} values for {rows} rows")]
     Bias { rows: usize, got: usize },
+    #[error("was given activations of {got} columns for its {cols} columns")]
+    InputWidth { cols: usize, got: usize },
+    #[error("was given activations without the {kind:?} form its format multiplies")]
+    InputKind { kind: ActKind },
+    #[error("was given an output of {got} values for {want}")]
+    OutputSize { want: usize, got: usize },
+    #[error("has no row {row} (it has {rows}), or the output is not {cols} values long")]
+    Row {
+        row: usize,
+        rows: usize,
+        cols: usize,
+    },
+    #[error("was given {got} values for {rows} x {cols} activations")]
+    Values {
+        rows: usize,
+        cols: usize,
+        got: usize,
+    },
 }
 
 impl Matrix {
@@ -353,13 +371,14 @@ impl Matrix {
     }
 
     /// Row `j` as f32 values (the embedding lookup of a tied output head, tests).
-    pub fn dequantize_row(&self, j: usize, out: &mut [f32]) {
-        assert!(
-            j < self.rows && out.len() == self.cols,
-            "row {j} of {} x {}",
-            self.rows,
-            self.cols
-        );
+    pub fn dequantize_row(&self, j: usize, out: &mut [f32]) -> Result<(), MatrixError> {
+        if j >= self.rows || out.len() != self.cols {
+            return Err(MatrixError::Row {
+                row: j,
+                rows: self.rows,
+                cols: self.cols,
+            });
+        }
         layout::dequantize_row(
             self.format,
             self.group(j / GROUP),
@@ -368,6 +387,7 @@ impl Matrix {
             self.cols,
             out,
         );
+        Ok(())
     }
 
     /// For the groups in `groups` and every activation row `r`, writes (or, with
@@ -441,10 +461,29 @@ impl Matrix {
     }
 
     /// `out = x · Wᵀ` (`x.rows()` × `self.rows()`, row-major) on the calling thread.
-    pub fn matmul(&self, x: &Activations, out: &mut [f32]) {
-        assert_eq!(out.len(), x.rows * self.rows, "output size");
-        // SAFETY: `out` covers every element written and is exclusively borrowed.
-        unsafe { self.matmul_groups(x, 0..self.groups, out.as_mut_ptr(), self.rows, 0, false) }
+    pub fn matmul(&self, x: &Activations, out: &mut [f32]) -> Result<(), MatrixError> {
+        if x.cols != self.cols {
+            return Err(MatrixError::InputWidth {
+                cols: self.cols,
+                got: x.cols,
+            });
+        }
+        if !x.has(self.act_kind()) {
+            return Err(MatrixError::InputKind {
+                kind: self.act_kind(),
+            });
+        }
+        let want = x.rows * self.rows;
+        if out.len() != want {
+            return Err(MatrixError::OutputSize {
+                want,
+                got: out.len(),
+            });
+        }
+        // SAFETY: `out` covers every element written and is exclusively borrowed; the
+        // activations were checked above.
+        unsafe { self.matmul_groups(x, 0..self.groups, out.as_mut_ptr(), self.rows, 0, false) };
+        Ok(())
     }
 }
 
@@ -527,14 +566,28 @@ impl Activations {
         }
     }
 
-    /// Resizes for `rows` × `cols` and fills every row (single-threaded convenience).
-    pub fn set(&mut self, x: &[f32], rows: usize, cols: usize, kinds: &[ActKind]) {
-        assert_eq!(x.len(), rows * cols);
+    /// Resizes for `rows` × `cols` and fills every row (single-threaded convenience). A form
+    /// in `kinds` whose blocks do not divide `cols` is left out (see [`Self::has`]).
+    pub fn set(
+        &mut self,
+        x: &[f32],
+        rows: usize,
+        cols: usize,
+        kinds: &[ActKind],
+    ) -> Result<(), MatrixError> {
+        if rows.checked_mul(cols) != Some(x.len()) {
+            return Err(MatrixError::Values {
+                rows,
+                cols,
+                got: x.len(),
+            });
+        }
         self.resize(rows, cols, kinds);
         for r in 0..rows {
             // SAFETY: exclusive borrow; each row once.
             unsafe { self.set_row(r, &x[r * cols..(r + 1) * cols]) };
         }
+        Ok(())
     }
 
     /// Quantizes row `r` from `x` (`cols` values).

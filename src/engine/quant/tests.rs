@@ -41,7 +41,8 @@ fn matrix(dtype: GgmlDType, format: Format, isa: Isa) -> (Matrix, Vec<Vec<f32>>)
 fn acts(m: usize, k: usize) -> (Vec<f32>, Activations) {
     let x = values(m * k, 7);
     let mut a = Activations::default();
-    a.set(&x, m, k, &[ActKind::F32, ActKind::Q8, ActKind::Q8K]);
+    a.set(&x, m, k, &[ActKind::F32, ActKind::Q8, ActKind::Q8K])
+        .unwrap();
     (x, a)
 }
 
@@ -51,7 +52,7 @@ fn repacked_rows_dequantize_as_candle_does() {
         let (m, deq) = matrix(dtype, format, Isa::Scalar);
         let mut row = vec![0f32; m.cols()];
         for (j, want) in deq.iter().enumerate() {
-            m.dequantize_row(j, &mut row);
+            m.dequantize_row(j, &mut row).unwrap();
             assert_eq!(&row, want, "{format:?} row {j}");
         }
     }
@@ -81,7 +82,7 @@ fn scalar_kernels_compute_the_product_of_the_quantized_values() {
         let (m, deq) = matrix(dtype, format, Isa::Scalar);
         let xq = dequantized_acts(&a, format.act_kind());
         let mut out = vec![0f32; rows * m.rows()];
-        m.matmul(&a, &mut out);
+        m.matmul(&a, &mut out).unwrap();
         for r in 0..rows {
             for (j, w) in deq.iter().enumerate() {
                 let exact: f64 = (0..k).map(|c| w[c] as f64 * xq[r * k + c] as f64).sum();
@@ -107,11 +108,11 @@ fn simd_kernels_match_the_scalar_kernels_bit_for_bit() {
     for (dtype, format) in ALL {
         let (reference, _) = matrix(dtype, format, Isa::Scalar);
         let mut want = vec![0f32; rows * reference.rows()];
-        reference.matmul(&a, &mut want);
+        reference.matmul(&a, &mut want).unwrap();
         for isa in Isa::available() {
             let (m, _) = matrix(dtype, format, isa);
             let mut got = vec![0f32; rows * m.rows()];
-            m.matmul(&a, &mut got);
+            m.matmul(&a, &mut got).unwrap();
             assert_eq!(got, want, "{format:?} on {}", isa.name());
         }
     }
@@ -125,12 +126,13 @@ fn a_row_gives_the_same_result_alone_and_in_a_batch() {
     for (dtype, format) in ALL {
         let (m, _) = matrix(dtype, format, isa);
         let mut batched = vec![0f32; rows * m.rows()];
-        m.matmul(&a, &mut batched);
+        m.matmul(&a, &mut batched).unwrap();
         for r in 0..rows {
             let mut one = Activations::default();
-            one.set(&x[r * k..(r + 1) * k], 1, k, &[format.act_kind()]);
+            one.set(&x[r * k..(r + 1) * k], 1, k, &[format.act_kind()])
+                .unwrap();
             let mut single = vec![0f32; m.rows()];
-            m.matmul(&one, &mut single);
+            m.matmul(&one, &mut single).unwrap();
             assert_eq!(
                 &batched[r * m.rows()..(r + 1) * m.rows()],
                 &single[..],
@@ -145,7 +147,7 @@ fn activations_are_quantized_as_ggml_does() {
     let k = 512;
     let x = values(k, 3);
     let mut a = Activations::default();
-    a.set(&x, 1, k, &[ActKind::Q8, ActKind::Q8K]);
+    a.set(&x, 1, k, &[ActKind::Q8, ActKind::Q8K]).unwrap();
     let t = Tensor::from_vec(x.clone(), (1, k), &Device::Cpu).unwrap();
     // Q8_0: per 32 values an f16 scale and 32 int8.
     let q = QTensor::quantize(&t, GgmlDType::Q8_0).unwrap();

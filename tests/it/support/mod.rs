@@ -8,3 +8,4 @@ pub mod http;
 pub mod models;
 pub mod retrieval;
 pub mod store;
+pub mod tiny_gguf;

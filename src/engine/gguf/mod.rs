@@ -1,47 +1,60 @@
-//! Opening GGUF files: the header (through candle's reader), typed metadata look-ups that name
-//! the missing key, and an up-front check that every tensor lies inside the file, so that a
-//! truncated download fails at open time with a clear message instead of halfway through a
-//! load.
+//! Opening GGUF files: the header (read and checked by [`header`]), typed metadata look-ups
+//! that name the missing key, and an up-front check that every tensor lies inside the file,
+//! so that a truncated download fails at open time with a clear message instead of halfway
+//! through a load.
+
+mod header;
+
+pub use header::read_header;
 
 use super::error::{EngineError, Result};
 use candle_core::quantized::gguf_file::{Content, Value};
 use candle_core::quantized::QTensor;
 use candle_core::Device;
 use std::fs::File;
-use std::io::BufReader;
+use std::io::{BufReader, Cursor, Read, Seek};
 use std::path::{Path, PathBuf};
+
+/// Where tensor data is read from: the file, or bytes in memory.
+trait Source: Read + Seek {}
+impl<T: Read + Seek> Source for T {}
 
 /// An open GGUF file: parsed header plus a reader for tensor data.
 pub struct GgufFile {
     path: PathBuf,
     content: Content,
-    reader: BufReader<File>,
+    reader: Box<dyn Source>,
 }
 
 impl GgufFile {
     pub fn open(path: &Path) -> Result<GgufFile> {
-        let file = File::open(path).map_err(|source| EngineError::Io {
+        let io = |source| EngineError::Io {
             path: path.to_owned(),
             source,
-        })?;
-        let file_len = file
-            .metadata()
-            .map_err(|source| EngineError::Io {
-                path: path.to_owned(),
-                source,
-            })?
-            .len();
-        let mut reader = BufReader::new(file);
-        let content = Content::read(&mut reader).map_err(|e| EngineError::BadGguf {
+        };
+        let file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        GgufFile::from_reader(path, Box::new(BufReader::new(file)), len)
+    }
+
+    /// A GGUF file held in memory; `path` names it in error messages.
+    pub fn from_bytes(path: &Path, bytes: Vec<u8>) -> Result<GgufFile> {
+        let len = bytes.len() as u64;
+        GgufFile::from_reader(path, Box::new(Cursor::new(bytes)), len)
+    }
+
+    fn from_reader(path: &Path, mut reader: Box<dyn Source>, file_len: u64) -> Result<GgufFile> {
+        let content = read_header(&mut reader, file_len).map_err(|e| EngineError::BadGguf {
             path: path.to_owned(),
             reason: format!("{e} (is the file truncated or not a GGUF model?)"),
         })?;
         for (name, info) in &content.tensor_infos {
-            let elems = info.shape.elem_count();
-            let block = info.ggml_dtype.block_size();
-            let bytes = (elems / block * info.ggml_dtype.type_size()) as u64;
-            let end = content.tensor_data_offset + info.offset + bytes;
-            if elems % block != 0 || end > file_len {
+            let end = content
+                .tensor_data_offset
+                .checked_add(info.offset)
+                .and_then(|start| start.checked_add(header::tensor_bytes(info)));
+            if end.is_none_or(|end| end > file_len) {
+                let end = end.map_or("past 2^64".to_owned(), |e| e.to_string());
                 return Err(EngineError::BadGguf {
                     path: path.to_owned(),
                     reason: format!(
@@ -95,6 +108,14 @@ impl GgufFile {
         match self.require(key)? {
             Value::String(s) => Ok(s.clone()),
             _ => Err(self.wrong_type(key, "a string")),
+        }
+    }
+
+    /// A string that may be missing (`None`), but is an error if present with another type.
+    pub fn string_opt(&self, key: &str) -> Result<Option<String>> {
+        match self.get(key) {
+            None => Ok(None),
+            Some(_) => self.string(key).map(Some),
         }
     }
 
