@@ -6,6 +6,7 @@
 mod support;
 
 mod architecture;
+mod bench_cli;
 mod data_build;
 mod data_files;
 mod data_floor;
@@ -20,6 +21,7 @@ mod engine_batch_prefix;
 mod engine_gguf;
 mod engine_models;
 mod engine_reference;
+mod engine_tokenizer;
 mod eval_judge;
 mod eval_run;
 mod index_vector;
@@ -28,6 +30,7 @@ mod remote_cli;
 mod remote_llama_server;
 mod report_browser;
 mod report_run;
+mod results_committed;
 mod retrieval_databases;
 mod retrieval_documents;
 mod serve_http;
