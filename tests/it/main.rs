@@ -18,6 +18,7 @@ mod embed_model;
 mod embed_reference;
 mod engine_batch;
 mod engine_batch_prefix;
+mod engine_gguf;
 mod engine_models;
 mod engine_reference;
 mod engine_tokenizer;
