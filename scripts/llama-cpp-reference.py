@@ -3,6 +3,7 @@
 
     scripts/llama-cpp-reference.py --server PATH/llama-server --model FILE.gguf --out FILE.json
     scripts/llama-cpp-reference.py --server ... --model ... --out FILE.json --tokenize
+    scripts/llama-cpp-reference.py --server ... --model tiny-qwen2.gguf --out FILE.json --tiny
 
 With `--tokenize` the fixture is llama.cpp's tokenization (BOS as the metadata says) of 270
 strings: 220 GoalStep step descriptions from data/records.jsonl (every k-th of the distinct
@@ -17,6 +18,13 @@ one greedy token with `n_probs`: the server answers with the top-N tokens of a p
 the raw logits at the prefix's last position, independent of any sampler. The fixture holds the
 tokens and, per position, those ids with their log-probabilities; tests/it/engine_reference.rs
 compares our forward pass with it.
+
+With `--tiny` the model is one of the tiny random-weight files of every architecture
+(`cargo run --release --example tiny_gguf -- DIR` writes them; tests/it/support/tiny_gguf.rs):
+the texts are five short ones for their small byte-fallback vocabulary, and for each text the
+fixture also holds llama.cpp's greedy continuation of it (16 tokens, with the top-10 at every
+step, so a test can tell a clear choice from a near tie); tests/it/engine_archs.rs compares
+ours with it.
 
 Standard library only. `scripts/llama-cpp.sh llama-server` builds the server.
 """
@@ -38,6 +46,17 @@ TEXTS = [
     "they are golden.",
 ]
 TOP = 10
+
+# For the tiny models: words their vocabulary merges, digits, punctuation, capitals and
+# multi-byte characters it has only as bytes, tabs, newlines and indentation.
+TINY_TEXTS = [
+    "hello world",
+    "To make tea, boil the water and pour it into a cup.",
+    "The quick brown fox jumps over 12 lazy dogs!",
+    "Cr\u00e8me br\u00fbl\u00e9e\tand na\u00efve caf\u00e9\n",
+    "def f(x):\n    return x * 2",
+]
+CONTINUATION = 16
 
 # Strings a tokenizer gets wrong first: leading/trailing/repeated whitespace, tabs and newlines,
 # accents and other scripts, emoji (multi-byte, some outside the BMP), digits and code.
@@ -102,6 +121,8 @@ def main():
     ap.add_argument("--out", required=True, help="fixture to write (JSON)")
     ap.add_argument("--tokenize", action="store_true",
                     help="write llama.cpp's tokenization of 270 strings instead")
+    ap.add_argument("--tiny", action="store_true",
+                    help="a tiny model: short texts, and greedy continuations of each")
     args = ap.parse_args()
 
     port = free_port()
@@ -118,7 +139,7 @@ def main():
             write_tokenization(base, args)
             return
         cases = []
-        for text in TEXTS:
+        for text in (TINY_TEXTS if args.tiny else TEXTS):
             tokens = post(base, "/tokenize", {"content": text, "add_special": True})["tokens"]
             positions = []
             for k in range(1, len(tokens)):
@@ -135,7 +156,10 @@ def main():
                     "ids": [t["id"] for t in top],
                     "logprobs": [t["logprob"] for t in top],
                 })
-            cases.append({"text": text, "tokens": tokens, "next": positions})
+            case = {"text": text, "tokens": tokens, "next": positions}
+            if args.tiny:
+                case["greedy"] = greedy(base, tokens)
+            cases.append(case)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -148,10 +172,42 @@ def main():
         "llama_cpp": "llama-cpp-python 0.3.36 sdist (ggml-org/llama.cpp@0c1e57098), CPU build",
         "cases": cases,
     }
+    if args.tiny:
+        fixture["about"] += " --tiny, with greedy continuations of each text"
+        fixture["recorded_with"] = (
+            "scripts/llama-cpp-reference.py --tiny --server llama-server "
+            f"--model {os.path.basename(args.model)} --out {os.path.basename(args.out)}")
     with open(args.out, "w") as f:
-        json.dump(fixture, f, indent=1)
+        # The tiny fixtures: one line per case, not one per number.
+        if args.tiny:
+            f.write(json.dumps({k: v for k, v in fixture.items() if k != "cases"},
+                               indent=1)[:-2])
+            f.write(',\n "cases": [\n')
+            f.write(",\n".join("  " + json.dumps(c) for c in cases))
+            f.write("\n ]\n}")
+        else:
+            json.dump(fixture, f, indent=1)
         f.write("\n")
     print(f"wrote {args.out}: {sum(len(c['next']) for c in cases)} positions")
+
+
+def greedy(base, tokens):
+    """llama.cpp's greedy continuation of `tokens`: the ids it picks and, per step, the top-10
+    before sampling. It stops early at an end-of-generation token, as a generator does."""
+    reply = post(base, "/completion", {
+        "prompt": tokens,
+        "n_predict": CONTINUATION,
+        "n_probs": TOP,
+        "temperature": 0,
+        "cache_prompt": False,
+        "post_sampling_probs": False,
+    })
+    steps = reply["completion_probabilities"]
+    return {
+        "ids": [s["id"] for s in steps],
+        "next": [{"ids": [t["id"] for t in s["top_logprobs"]],
+                  "logprobs": [t["logprob"] for t in s["top_logprobs"]]} for s in steps],
+    }
 
 
 def tokenization_strings():

@@ -13,6 +13,8 @@ use retask::engine::llm::LoadOptions;
 use retask::engine::{Llm, Prompt};
 use retask::store::Store;
 
+use crate::support::llama_cpp::{self, agreement, Agreement, ReferenceFixture};
+
 const SMOLLM2: &str = "smollm2-135m-instruct";
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
@@ -95,105 +97,20 @@ fn smollm2_logits_match_candle_transformers_prefill_and_decode() {
     }
 }
 
-/// One text of a llama.cpp fixture: its tokens (BOS first) and, for every prefix, the top-10
-/// next tokens with their log-probabilities.
-#[derive(serde::Deserialize)]
-struct ReferenceCase {
-    text: String,
-    tokens: Vec<u32>,
-    next: Vec<ReferenceNext>,
-}
-
-#[derive(serde::Deserialize)]
-struct ReferenceNext {
-    ids: Vec<u32>,
-    logprobs: Vec<f64>,
-}
-
-#[derive(serde::Deserialize)]
-struct ReferenceFixture {
-    model_sha256: String,
-    cases: Vec<ReferenceCase>,
-}
-
-fn log_softmax(logits: &[f32]) -> Vec<f64> {
-    let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
-    let z: f64 = logits.iter().map(|&x| (x as f64 - max).exp()).sum();
-    let log_z = z.ln() + max;
-    logits.iter().map(|&x| x as f64 - log_z).collect()
-}
-
-/// How our next-token distributions differ from llama.cpp's over a fixture.
-struct Agreement {
-    positions: usize,
-    /// Positions whose most likely token is llama.cpp's most likely token.
-    same_top1: usize,
-    /// Positions where they differ although llama.cpp's first two are more than 0.1 nats apart
-    /// (a clear preference, not a near tie that rounding may flip).
-    clear_top1_misses: usize,
-    /// Over llama.cpp's top 10 at every position: largest and mean absolute log-probability
-    /// difference.
-    max_diff: f64,
-    mean_diff: f64,
-}
-
+/// llama.cpp's fixture for the store's model `id`, checked to be made from the same file.
 fn read_fixture(id: &str, file: &str) -> ReferenceFixture {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/llama-cpp")
-        .join(file);
-    let fixture: ReferenceFixture =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let fixture = llama_cpp::read_fixture(file);
     assert_eq!(
         retask::eval::sha256_file(&crate::support::models::model_path(id)).unwrap(),
         fixture.model_sha256,
         "{} was made from another file than the store's {id}",
-        path.display()
+        llama_cpp::fixture_path(file).display()
     );
     fixture
 }
 
-/// How the next-token distributions of `logits` (the last position's logits for a prefix)
-/// agree with llama.cpp's over the fixture.
-fn agreement(
-    name: &str,
-    fixture: &ReferenceFixture,
-    mut logits: impl FnMut(&[u32]) -> Vec<f32>,
-) -> Agreement {
-    let mut a = Agreement {
-        positions: 0,
-        same_top1: 0,
-        clear_top1_misses: 0,
-        max_diff: 0.0,
-        mean_diff: 0.0,
-    };
-    let mut diffs = 0usize;
-    for case in &fixture.cases {
-        for (k, next) in case.next.iter().enumerate() {
-            let lp = log_softmax(&logits(&case.tokens[..k + 1]));
-            let top = (0..lp.len())
-                .max_by(|&i, &j| lp[i].total_cmp(&lp[j]))
-                .unwrap() as u32;
-            a.positions += 1;
-            if top == next.ids[0] {
-                a.same_top1 += 1;
-            } else if next.logprobs[0] - next.logprobs[1] > 0.1 {
-                a.clear_top1_misses += 1;
-            }
-            for (&t, &want) in next.ids.iter().zip(&next.logprobs) {
-                let d = (lp[t as usize] - want).abs();
-                a.max_diff = a.max_diff.max(d);
-                a.mean_diff += d;
-                diffs += 1;
-            }
-        }
-    }
-    a.mean_diff /= diffs as f64;
-    eprintln!(
-        "{name} vs llama.cpp: top-1 {}/{} (clear misses {}), |Δ log p| over the top 10: mean {:.4}, max {:.4}",
-        a.same_top1, a.positions, a.clear_top1_misses, a.mean_diff, a.max_diff
-    );
-    a
-}
+/// A top-1 miss is clear where llama.cpp's first two are more than 0.1 nats apart.
+const CLEAR_MARGIN: f64 = 0.1;
 
 /// Ours, on the store's quantized weights; our tokenizer must also agree with llama.cpp's.
 fn our_agreement(id: &str, fixture: &ReferenceFixture) -> Agreement {
@@ -206,7 +123,7 @@ fn our_agreement(id: &str, fixture: &ReferenceFixture) -> Agreement {
             case.text
         );
     }
-    agreement(id, fixture, |prefix| {
+    agreement(id, fixture, CLEAR_MARGIN, |prefix| {
         let mut cache = llm.model().new_cache();
         llm.model().forward_one(prefix, &mut cache).unwrap()
     })
@@ -226,7 +143,11 @@ fn smollm2_matches_llama_cpp_as_closely_as_candle_transformers_quantized_llama()
     let ours = our_agreement(SMOLLM2, &fixture);
     let path = crate::support::models::model_path(SMOLLM2);
     let mut candle = candle_llama(&path);
-    let theirs = agreement("candle-transformers quantized_llama", &fixture, |prefix| {
+    let theirs = agreement(
+        "candle-transformers quantized_llama",
+        &fixture,
+        CLEAR_MARGIN,
+        |prefix| {
         let t = Tensor::new(prefix, &Device::Cpu)
             .unwrap()
             .unsqueeze(0)
@@ -238,7 +159,8 @@ fn smollm2_matches_llama_cpp_as_closely_as_candle_transformers_quantized_llama()
             .unwrap()
             .to_vec1()
             .unwrap()
-    });
+        },
+    );
     assert!(
         ours.mean_diff <= 1.25 * theirs.mean_diff,
         "ours {:.4} vs candle-transformers {:.4}",

@@ -16,6 +16,7 @@ mod data_substitutions;
 mod data_targets;
 mod embed_model;
 mod embed_reference;
+mod engine_archs;
 mod engine_batch;
 mod engine_batch_prefix;
 mod engine_gguf;

@@ -5,6 +5,7 @@ pub mod browser;
 pub mod data;
 pub mod embed;
 pub mod http;
+pub mod llama_cpp;
 pub mod models;
 pub mod retrieval;
 pub mod store;
