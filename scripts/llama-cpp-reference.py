@@ -91,6 +91,16 @@ def post(base, path, body):
         return json.load(r)
 
 
+def completion(base, body):
+    """/completion, asked again when the reply lacks the probabilities (seen on the first
+    request after start-up)."""
+    for _ in range(3):
+        reply = post(base, "/completion", body)
+        if reply.get("completion_probabilities"):
+            return reply
+    sys.exit(f"llama-server answered without completion_probabilities: {reply}")
+
+
 def wait_healthy(base, proc):
     deadline = time.time() + 120
     while time.time() < deadline:
@@ -129,7 +139,8 @@ def main():
     base = f"http://127.0.0.1:{port}"
     proc = subprocess.Popen(
         [args.server, "-m", args.model, "--host", "127.0.0.1", "--port", str(port),
-         "-c", "512", "-np", "1", "-t", str(os.cpu_count() or 2), "--no-warmup"],
+         "-c", "512", "-np", "1", "-t", "1" if args.tiny else str(os.cpu_count() or 2),
+         "--no-warmup"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -143,7 +154,7 @@ def main():
             tokens = post(base, "/tokenize", {"content": text, "add_special": True})["tokens"]
             positions = []
             for k in range(1, len(tokens)):
-                reply = post(base, "/completion", {
+                reply = completion(base, {
                     "prompt": tokens[:k],
                     "n_predict": 1,
                     "n_probs": TOP,
@@ -178,8 +189,12 @@ def main():
             "scripts/llama-cpp-reference.py --tiny --server llama-server "
             f"--model {os.path.basename(args.model)} --out {os.path.basename(args.out)}")
     with open(args.out, "w") as f:
-        # The tiny fixtures: one line per case, not one per number.
+        # The tiny fixtures: one line per case, not one per number, and log-probabilities to
+        # 1e-6 (a thousandth of the closest agreement the test expects).
         if args.tiny:
+            for c in cases:
+                for n in c["next"] + c["greedy"]["next"]:
+                    n["logprobs"] = [round(x, 6) for x in n["logprobs"]]
             f.write(json.dumps({k: v for k, v in fixture.items() if k != "cases"},
                                indent=1)[:-2])
             f.write(',\n "cases": [\n')
@@ -194,7 +209,7 @@ def main():
 def greedy(base, tokens):
     """llama.cpp's greedy continuation of `tokens`: the ids it picks and, per step, the top-10
     before sampling. It stops early at an end-of-generation token, as a generator does."""
-    reply = post(base, "/completion", {
+    reply = completion(base, {
         "prompt": tokens,
         "n_predict": CONTINUATION,
         "n_probs": TOP,

@@ -19,15 +19,50 @@ use crate::support::tiny_gguf::{Spec, REFERENCE};
 use retask::engine::llm::LoadOptions;
 use retask::engine::{GenerateOptions, GenerateRequest, Llm, Prompt, SamplingOptions};
 
-/// Largest |Δ log p| allowed over llama.cpp's top 10, by weight format.
+/// How far from llama.cpp a model may be: the largest and the mean |Δ log p| over llama.cpp's
+/// top 10 at every position, and the top-2 margin (nats) beyond which our top-1 and greedy
+/// choice must be its.
+struct Tolerance {
+    max: f64,
+    mean: f64,
+    clear: f64,
+}
+
+/// Set from measurement (recorded with the fixtures, December 2026, Intel Xeon with AVX-512
+/// VNNI, kernels `avx512-vnni`), about 2.5–3x the worst seen.
 ///
-/// f32 weights: both sides compute in f32 and keep keys/values in f16, but round and sum in
-/// different orders; measured max TODO. Quantized: both quantize activations to 8 bits in
-/// different blockings (and Q8_0 vs Q8_1), measured max TODO.
-fn tolerance(spec: &Spec) -> f64 {
-    match spec.dtype {
-        candle_core::quantized::GgmlDType::F32 => 0.01,
-        _ => 0.1,
+/// f32 weights: both sides compute in f32 but llama.cpp keeps keys/values in f16 and
+/// accumulates its (flash) attention in f16, we keep them in f16 and accumulate in f32. Over
+/// the five architectures at 64 wide: max 0.0076, mean ≤ 0.0010 at every prefix, decode
+/// steps max 0.0076; a 256-wide f32 Llama (tried while choosing these): max 0.0068, decode
+/// 0.0115. The clear margin is twice the max, so no difference within the tolerance can
+/// flip a top-1 beyond it.
+///
+/// Quantized weights: both sides quantize the activations to 8 bits, the same way, but the
+/// inputs differ by llama.cpp's f16 attention, which flips roundings to the next 8-bit step
+/// now and then: 64-wide Q8_0/Q4_0/Q4_1 max 0.092, mean ≤ 0.0174; 256-wide Q4_K/Q6_K max
+/// 0.313, mean ≤ 0.056 (a 256-wide Q8_0 Llama: max 0.21, mean 0.042, so the width and the
+/// logits' larger spread set it, not the K-quants). Top-1 choices parted at margins up to
+/// 0.051 (Q8_0 greedy continuations), so the clear margin is 0.25.
+///
+/// A broken part moves log-probabilities by whole nats (see the module documentation).
+fn tolerance(spec: &Spec) -> Tolerance {
+    match (spec.dtype, spec.hidden) {
+        (candle_core::quantized::GgmlDType::F32, _) => Tolerance {
+            max: 0.03,
+            mean: 0.004,
+            clear: 0.06,
+        },
+        (_, h) if h <= 64 => Tolerance {
+            max: 0.25,
+            mean: 0.045,
+            clear: 0.25,
+        },
+        _ => Tolerance {
+            max: 0.8,
+            mean: 0.14,
+            clear: 0.25,
+        },
     }
 }
 
@@ -60,8 +95,11 @@ fn check(name: &str) {
         .expect("a reference model");
     let dir = tempfile::tempdir().unwrap();
     let (mut llm, fixture) = load(spec, dir.path());
-    let tol = tolerance(spec);
-    let clear = 2.0 * tol;
+    let Tolerance {
+        max: tol,
+        mean: mean_tol,
+        clear,
+    } = tolerance(spec);
     for case in &fixture.cases {
         let ours = llm.prompt_tokens(&Prompt::Raw(case.text.clone())).unwrap();
         assert_eq!(
@@ -76,8 +114,8 @@ fn check(name: &str) {
         llm.model().forward_one(prefix, &mut cache).unwrap()
     });
     assert!(
-        a.max_diff <= tol,
-        "{name}: log-probabilities differ from llama.cpp's by up to {:.5} (mean {:.5}), more than {tol}",
+        a.max_diff <= tol && a.mean_diff <= mean_tol,
+        "{name}: log-probabilities differ from llama.cpp's by up to {:.5} (mean {:.5}), more than {tol} (mean {mean_tol})",
         a.max_diff,
         a.mean_diff
     );
@@ -89,7 +127,10 @@ fn check(name: &str) {
     // Greedy continuations: the prompt pass, then one decode step per token on the cache.
     let (mut equal, mut worst) = (0, 0.0f64);
     for case in &fixture.cases {
-        let greedy = case.greedy.as_ref().expect("a tiny fixture has continuations");
+        let greedy = case
+            .greedy
+            .as_ref()
+            .expect("a tiny fixture has continuations");
         let request = GenerateRequest {
             prompt: Prompt::Tokens(case.tokens.clone()),
             options: GenerateOptions {
@@ -113,7 +154,7 @@ fn check(name: &str) {
             None if ours.len() == theirs.len() => equal += 1,
             at => {
                 let at = at.unwrap_or(ours.len().min(theirs.len()));
-                let margin = greedy.next[at].margin();
+                let margin = greedy.next.get(at).map_or(f64::INFINITY, |n| n.margin());
                 worst = worst.max(margin);
                 assert!(
                     margin <= clear,

@@ -148,17 +148,17 @@ fn smollm2_matches_llama_cpp_as_closely_as_candle_transformers_quantized_llama()
         &fixture,
         CLEAR_MARGIN,
         |prefix| {
-        let t = Tensor::new(prefix, &Device::Cpu)
-            .unwrap()
-            .unsqueeze(0)
-            .unwrap();
-        candle
-            .forward(&t, 0)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
+            let t = Tensor::new(prefix, &Device::Cpu)
+                .unwrap()
+                .unsqueeze(0)
+                .unwrap();
+            candle
+                .forward(&t, 0)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
         },
     );
     assert!(

@@ -66,7 +66,9 @@ pub fn log_softmax(logits: &[f32]) -> Vec<f64> {
 }
 
 pub fn argmax(v: &[f64]) -> u32 {
-    (0..v.len()).max_by(|&i, &j| v[i].total_cmp(&v[j])).unwrap_or(0) as u32
+    (0..v.len())
+        .max_by(|&i, &j| v[i].total_cmp(&v[j]))
+        .unwrap_or(0) as u32
 }
 
 /// How our next-token distributions differ from llama.cpp's over a fixture.

@@ -58,11 +58,11 @@ pub const VOCAB: &[(&str, f32, i32)] = &[
 /// highest; every score is distinct, so llama.cpp's merge order and ours cannot differ on a
 /// tie).
 const REFERENCE_MERGES: &[&str] = &[
-    "th", "he", "in", "er", "an", "re", "on", "at", "en", "nd", "es", "or", "te", "of", "ed",
-    "is", "it", "al", "ar", "st", "to", "ou", "le", "ng", "io", "▁t", "▁a", "▁s", "▁w", "▁c",
-    "▁o", "▁i", "▁b", "▁p", "▁f", "▁m", "▁h", "▁th", "▁the", "▁an", "▁and", "▁to", "▁of",
-    "▁in", "ing", "ion", "ter", "▁wa", "▁wat", "▁water", "▁he", "lo", "llo", "▁hello", "▁wor",
-    "ld", "▁world", "▁it", "▁is", "▁st", "▁co", "ea", "▁tea",
+    "th", "he", "in", "er", "an", "re", "on", "at", "en", "nd", "es", "or", "te", "of", "ed", "is",
+    "it", "al", "ar", "st", "to", "ou", "le", "ng", "io", "▁t", "▁a", "▁s", "▁w", "▁c", "▁o", "▁i",
+    "▁b", "▁p", "▁f", "▁m", "▁h", "▁th", "▁the", "▁an", "▁and", "▁to", "▁of", "▁in", "ing", "ion",
+    "ter", "▁wa", "▁wat", "▁water", "▁he", "lo", "llo", "▁hello", "▁wor", "ld", "▁world", "▁it",
+    "▁is", "▁st", "▁co", "ea", "▁tea",
 ];
 
 /// llama.cpp's token types.
@@ -83,7 +83,11 @@ pub fn reference_vocab() -> Vec<(String, f32, i32)> {
     let pieces = std::iter::once("▁".to_owned())
         .chain((b'a'..=b'z').map(|c| (c as char).to_string()))
         .chain(REFERENCE_MERGES.iter().map(|p| p.to_string()));
-    v.extend(pieces.enumerate().map(|(i, p)| (p, -1.0 - i as f32, NORMAL)));
+    v.extend(
+        pieces
+            .enumerate()
+            .map(|(i, p)| (p, -1.0 - i as f32, NORMAL)),
+    );
     v
 }
 
@@ -236,7 +240,9 @@ impl Spec {
         let key = |k: &str| format!("{arch}.{k}");
         let mut m: Vec<(String, Value)> = vec![
             ("general.architecture".into(), Value::String(arch.into())),
-            ("general.name".into(), Value::String(self.name.into())),
+            // Not the file's name: llama.cpp gives a model named like "phi3" Phi-3's
+            // special-token attributes, and fails on a vocabulary without them.
+            ("general.name".into(), Value::String("tiny".into())),
             (
                 key("context_length"),
                 u32v(if self.reference { 512 } else { 64 }),
@@ -271,7 +277,10 @@ impl Spec {
         let vocab: Vec<(String, f32, i32)> = if self.reference {
             reference_vocab()
         } else {
-            VOCAB.iter().map(|&(p, s, t)| (p.to_owned(), s, t)).collect()
+            VOCAB
+                .iter()
+                .map(|&(p, s, t)| (p.to_owned(), s, t))
+                .collect()
         };
         m.push(("tokenizer.ggml.model".into(), Value::String("llama".into())));
         m.push((
@@ -331,19 +340,27 @@ impl Spec {
         let (hidden, ffn) = (self.hidden, self.ffn);
         let (q_w, kv_w) = (self.heads * self.head_dim, self.kv_heads * self.head_dim);
         let vocab = self.vocab_size();
-        // The embedding straight from the sequence (Gemma scales it by sqrt(hidden) itself).
+        // The embedding and head straight from the sequence (Gemma scales the embedding by
+        // sqrt(hidden) itself), except that in the reference files the head's rows for the
+        // bytes 0x80–0xFF are scaled down 100 times: a lone byte of a multi-byte character
+        // is then never a greedy choice, and llama-server reports no probabilities for a
+        // token that leaves its text incomplete UTF-8.
+        let head = |seed: u64, is_head: bool| {
+            let mut v = values(seed, vocab * hidden);
+            if self.reference && is_head {
+                let bytes = 3 + 0x80..3 + 0x100;
+                v[bytes.start * hidden..bytes.end * hidden]
+                    .iter_mut()
+                    .for_each(|x| *x *= 0.01);
+            }
+            from_values(&[vocab, hidden], v, self.dtype)
+        };
         let mut tensors = vec![
-            (
-                "token_embd.weight".to_owned(),
-                from_values(&[vocab, hidden], values(1, vocab * hidden), self.dtype),
-            ),
+            ("token_embd.weight".to_owned(), head(1, !self.output_head)),
             ("output_norm.weight".to_owned(), self.norm(hidden, 3)),
         ];
         if self.output_head {
-            tensors.push((
-                "output.weight".to_owned(),
-                from_values(&[vocab, hidden], values(2, vocab * hidden), self.dtype),
-            ));
+            tensors.push(("output.weight".to_owned(), head(2, true)));
         }
         for i in 0..self.layers {
             let seed = 100 * (i as u64 + 1);
