@@ -51,6 +51,23 @@ enum Command {
         /// model's outputs, tokens and any procedure verdict are kept) and rewrite results.jsonl.
         #[arg(long)]
         rejudge: bool,
+        /// Judge the procedure of every record with an S_t with this language model (a
+        /// manifest id, a .gguf file or `openai:NAME`), replacing any earlier procedure
+        /// verdict, and fold it into success as a run with `--judge-model` does; implies
+        /// --rejudge. `--threads` and `--home` apply to it.
+        #[arg(long, value_name = "ID|FILE")]
+        judge_model: Option<String>,
+        /// API root of the server an `openai:NAME` judge model runs on.
+        #[arg(
+            long,
+            env = "OPENAI_BASE_URL",
+            value_name = "URL",
+            default_value = retask::remote::DEFAULT_BASE_URL
+        )]
+        base_url: String,
+        /// Seed of the judge's decoding (greedy; kept for the record).
+        #[arg(long, default_value_t = 42)]
+        seed: u64,
         #[command(flatten)]
         data: DataArgs,
     },
@@ -137,11 +154,46 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dir,
             labels,
             rejudge,
+            judge_model,
+            base_url,
+            seed,
             data,
         }) => {
-            let run = eval::read_run(&dir)?
+            let mut run = eval::read_run(&dir)?
                 .with_context(|| format!("{} has no run.json", dir.display()))?;
-            if rejudge {
+            if let Some(id) = judge_model {
+                let (mut generator, identity) = load(&ModelSpec {
+                    model: id,
+                    base_url: Some(base_url),
+                    ..args.run.model.spec()
+                })?;
+                let bar = ProgressBar::new(0);
+                bar.set_style(ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} records judged, ETA {eta}",
+                )?);
+                let plain_progress = !std::io::stderr().is_terminal();
+                let judged = eval::judge_procedures_dir(
+                    &data.load()?,
+                    &dir,
+                    generator.as_mut(),
+                    &identity,
+                    seed,
+                    &mut |done, total| {
+                        bar.set_length(total as u64);
+                        bar.set_position(done as u64);
+                        if plain_progress {
+                            eprintln!("judge: {done}/{total} records");
+                        }
+                    },
+                )?;
+                bar.finish_and_clear();
+                eprintln!(
+                    "judged the procedure of {judged} records in {} with {}",
+                    dir.display(),
+                    identity.id
+                );
+                run.judge_model = Some(identity.id);
+            } else if rejudge {
                 let changed = eval::rejudge_dir(&data.load()?, &dir)?;
                 eprintln!("re-judged {}: {changed} verdicts changed", dir.display());
             }

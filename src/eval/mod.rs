@@ -157,7 +157,47 @@ pub fn records_of_run(dir: &Path, run: &RunInfo) -> Result<Vec<EvalRecord>, Eval
 /// Not while a run is writing to `dir`.
 pub fn rejudge_dir(dataset: &crate::data::Dataset, dir: &Path) -> Result<usize, EvalError> {
     let path = dir.join(results::RESULTS_FILE);
-    let (mut records, torn) = results::read_records(&path)?;
+    let mut records = complete_records(&path, dir)?;
+    let judge = judge::Judge::new(dataset);
+    let mut changed = 0;
+    for record in &mut records {
+        let before = record.verdict.clone();
+        runner::rejudge(dataset, &judge, record)?;
+        changed += usize::from(record.verdict != before);
+    }
+    results::replace_records(&path, &records)?;
+    Ok(changed)
+}
+
+/// Judges the procedure of every record in `dir`'s results.jsonl with `judge_model`
+/// ([`runner::judge_procedures`]) and rewrites the file atomically; returns how many records
+/// were judged. Not while a run is writing to `dir`.
+pub fn judge_procedures_dir(
+    dataset: &crate::data::Dataset,
+    dir: &Path,
+    judge_model: &mut dyn crate::engine::TextGenerator,
+    identity: &ModelIdentity,
+    seed: u64,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<usize, EvalError> {
+    let path = dir.join(results::RESULTS_FILE);
+    let mut records = complete_records(&path, dir)?;
+    let judged = runner::judge_procedures(
+        dataset,
+        &mut records,
+        judge_model,
+        identity,
+        seed,
+        4,
+        progress,
+    )?;
+    results::replace_records(&path, &records)?;
+    Ok(judged)
+}
+
+/// The records of a results file that no run is still appending to.
+fn complete_records(path: &Path, dir: &Path) -> Result<Vec<EvalRecord>, EvalError> {
+    let (records, torn) = results::read_records(path)?;
     if torn.is_some() {
         return Err(EvalError::Mismatch(format!(
             "{} ends in a half-written record; resume the run (same command) before re-judging",
@@ -169,15 +209,7 @@ pub fn rejudge_dir(dataset: &crate::data::Dataset, dir: &Path) -> Result<usize, 
             dir: dir.to_owned(),
         });
     }
-    let judge = judge::Judge::new(dataset);
-    let mut changed = 0;
-    for record in &mut records {
-        let before = record.verdict.clone();
-        runner::rejudge(dataset, &judge, record)?;
-        changed += usize::from(record.verdict != before);
-    }
-    results::replace_records(&path, &records)?;
-    Ok(changed)
+    Ok(records)
 }
 
 /// Computes the summary of `dir` for `run`, adds judge agreement with the labels in

@@ -450,6 +450,72 @@ pub fn rejudge(
     Ok(())
 }
 
+/// Judges the procedure of stored records with `judge_model` (`retask eval summarize
+/// --judge-model`): each record's rule verdict is recomputed by this build ([`rejudge`]), any
+/// earlier procedure verdict is replaced, and the new one joins success, as in a run with
+/// `--judge-model`. Records without an S_t (the baseline, failed chains) get none. The judge
+/// sees `pairs_per_batch` pairs' records at a time; `progress(done, total)` follows the
+/// records. Returns how many records were judged.
+pub fn judge_procedures(
+    dataset: &Dataset,
+    records: &mut [EvalRecord],
+    judge_model: &mut dyn TextGenerator,
+    identity: &ModelIdentity,
+    seed: u64,
+    pairs_per_batch: usize,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<usize, EvalError> {
+    let judge = Judge::new(dataset);
+    for record in records.iter_mut() {
+        record.verdict.procedure = None;
+        rejudge(dataset, &judge, record)?;
+    }
+    let mut pair_ids: Vec<String> = Vec::new();
+    for record in records.iter() {
+        if record.transfer.is_some() && !pair_ids.contains(&record.key.pair_id) {
+            pair_ids.push(record.key.pair_id.clone());
+        }
+    }
+    let total = records.iter().filter(|r| r.transfer.is_some()).count();
+    let mut done = 0;
+    progress(done, total);
+    for chunk in pair_ids.chunks(pairs_per_batch.max(1)) {
+        let pairs: Vec<&EvalPair> = chunk
+            .iter()
+            .map(|id| {
+                dataset.pair(id).ok_or_else(|| EvalError::UnknownPair {
+                    path: dataset.layout.pairs(),
+                    pair_id: id.clone(),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        let tasks: Vec<TransferTask> = pairs
+            .iter()
+            .map(|p| TransferTask::from_eval_pair(dataset, p))
+            .collect::<Result<_, _>>()?;
+        let which: Vec<usize> = (0..records.len())
+            .filter(|&i| records[i].transfer.is_some() && chunk.contains(&records[i].key.pair_id))
+            .collect();
+        let judged = which.len();
+        let mut batch: Vec<EvalRecord> = which.iter().map(|&i| records[i].clone()).collect();
+        add_procedure_verdicts(
+            dataset,
+            &tasks,
+            &pairs,
+            &mut batch,
+            judge_model,
+            identity,
+            seed,
+        );
+        for (i, record) in which.into_iter().zip(batch) {
+            records[i] = record;
+        }
+        done += judged;
+        progress(done, total);
+    }
+    Ok(total)
+}
+
 /// Product id → name for the products Φts may make in a task.
 fn product_names(task: &TransferTask) -> BTreeMap<String, String> {
     crate::transfer::stages::target_sequence::product_candidates(

@@ -511,3 +511,74 @@ fn rejudging_restores_this_judges_verdicts_and_keeps_the_rest() {
     assert_eq!(eval::rejudge_dir(dataset(), dir.path()).unwrap(), 1);
     assert_eq!(read_records(&path).unwrap().0, judged);
 }
+
+/// `summarize --judge-model` gives every record with an S_t the LLM's procedure verdict and
+/// folds it into success, as a run with `--judge-model` does, without rerunning the transfers:
+/// the rule verdicts and everything the transfers recorded stay as they were; the summary
+/// gets a procedure column and names the judge.
+#[test]
+fn summarize_with_a_judge_model_adds_the_procedure_verdicts() {
+    let run = small_run();
+    let dir = tempfile::tempdir().unwrap();
+    for file in [RESULTS_FILE, "run.json"] {
+        std::fs::copy(run.dir.path().join(file), dir.path().join(file)).unwrap();
+    }
+    let output = Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(["eval", "summarize"])
+        .arg(dir.path())
+        .args(["--judge-model", SMOLLM2, "--threads", "2", "--labels"])
+        .arg(dir.path().join("no-labels"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let (records, _) = read_records(&dir.path().join(RESULTS_FILE)).unwrap();
+    assert_eq!(records.len(), run.records.len());
+    let mut judged = 0;
+    for (after, before) in records.iter().zip(&run.records) {
+        assert_eq!(after.key, before.key);
+        assert_eq!(after.transfer, before.transfer);
+        assert_eq!(after.tokens, before.tokens);
+        assert_eq!(after.verdict.grounded, before.verdict.grounded);
+        assert_eq!(after.verdict.roles, before.verdict.roles);
+        assert_eq!(after.verdict.executable, before.verdict.executable);
+        match (&after.transfer, &after.verdict.procedure) {
+            (Some(_), Some(procedure)) => {
+                judged += 1;
+                assert_eq!(procedure.model, SMOLLM2);
+                assert!(!procedure.reason.trim().is_empty(), "{after:?}");
+                assert_eq!(
+                    after.verdict.success,
+                    before.verdict.success && procedure.pass,
+                    "success = rule success ∧ procedure: {after:?}"
+                );
+            }
+            (None, None) => assert_eq!(after.verdict, before.verdict),
+            (transfer, procedure) => panic!(
+                "a procedure verdict ({}) must come with an S_t ({})",
+                procedure.is_some(),
+                transfer.is_some()
+            ),
+        }
+    }
+    assert!(judged > 0, "the small run has LLM transfers");
+    assert!(stderr.contains(&format!("judged the procedure of {judged} records")));
+
+    let info: RunInfo =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("run.json")).unwrap())
+            .unwrap();
+    assert_eq!(info.judge_model.as_deref(), Some(SMOLLM2));
+    let summary: Summary =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
+            .unwrap();
+    for row in &summary.criteria {
+        let with_plan = records
+            .iter()
+            .any(|r| r.key.system == row.system && r.transfer.is_some());
+        assert_eq!(row.procedure.is_some(), with_plan, "{row:?}");
+    }
+    assert!(!summary
+        .notes
+        .iter()
+        .any(|n| n.starts_with("No judge model")));
+}
