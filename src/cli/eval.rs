@@ -193,6 +193,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     identity.id
                 );
                 run.judge_model = Some(identity.id);
+                // The records now come from two commands: say both.
+                run.command = format!("{}; then {}", run.command, command_line());
             } else if rejudge {
                 let changed = eval::rejudge_dir(&data.load()?, &dir)?;
                 eprintln!("re-judged {}: {changed} verdicts changed", dir.display());

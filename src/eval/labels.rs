@@ -102,21 +102,26 @@ pub fn agreement(
     })
 }
 
-/// The labelled records on which the rule judge's success differs from the label's, in label
-/// order.
+/// The labelled records on which the rule judge's success ([`crate::eval::Verdict::rule_success`], without
+/// any procedure judge) differs from the label's, in label order.
 pub fn disagreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Disagreement> {
     let by_key: BTreeMap<&RecordKey, &EvalRecord> = records.iter().map(|r| (&r.key, r)).collect();
     labels
         .iter()
         .filter_map(|label| {
             let record = by_key.get(&label.key)?;
-            if record.verdict.success == label.success {
+            let rule_success = record.verdict.rule_success();
+            if rule_success == label.success {
                 return None;
             }
-            let (judge_failed, judge_detail) = record
-                .verdict
-                .first_failure()
-                .map_or(("none", String::new()), |(c, d)| (c, d));
+            let (judge_failed, judge_detail) = if rule_success {
+                ("none", String::new())
+            } else {
+                record
+                    .verdict
+                    .first_failure()
+                    .map_or(("none", String::new()), |(c, d)| (c, d))
+            };
             Some(Disagreement {
                 pair_id: label.key.pair_id.clone(),
                 system: label.key.system,
@@ -135,7 +140,7 @@ pub fn disagreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Disagr
 pub fn agreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Agreement> {
     let mut out = Vec::new();
     out.extend(agreement("rule judge (success)", records, labels, |r| {
-        Some(r.verdict.success)
+        Some(r.verdict.rule_success())
     }));
     out.extend(agreement(
         "rule judge without executable",
@@ -146,6 +151,12 @@ pub fn agreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Agreement
     out.extend(agreement("procedure judge (LLM)", records, labels, |r| {
         r.verdict.procedure.as_ref().map(|p| p.pass)
     }));
+    out.extend(agreement(
+        "rule judge ∧ procedure judge (success)",
+        records,
+        labels,
+        |r| r.verdict.procedure.as_ref().map(|_| r.verdict.success),
+    ));
     out
 }
 

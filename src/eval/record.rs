@@ -210,6 +210,19 @@ pub struct Verdict {
 }
 
 impl Verdict {
+    /// The rule judge's own verdict, grounded ∧ roles ∧ executable, without the procedure
+    /// judge's (which `success` includes when there is one).
+    pub fn rule_success(&self) -> bool {
+        match &self.procedure {
+            None => self.success,
+            Some(_) => {
+                self.grounded.pass
+                    && self.roles.pass
+                    && self.executable.as_ref().is_none_or(|e| e.pass)
+            }
+        }
+    }
+
     /// The first criterion that failed, in the order grounded, roles, executable, procedure
     /// (the order of the labelling guideline), with the judge's own words for it; `None` for a
     /// success.

@@ -542,6 +542,7 @@ fn summarize_with_a_judge_model_adds_the_procedure_verdicts() {
         assert_eq!(after.verdict.grounded, before.verdict.grounded);
         assert_eq!(after.verdict.roles, before.verdict.roles);
         assert_eq!(after.verdict.executable, before.verdict.executable);
+        assert_eq!(after.verdict.rule_success(), before.verdict.success);
         match (&after.transfer, &after.verdict.procedure) {
             (Some(_), Some(procedure)) => {
                 judged += 1;
