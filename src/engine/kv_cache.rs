@@ -35,6 +35,12 @@ pub struct LayerShape {
     pub window: Option<usize>,
 }
 
+/// One head's key or value at one position, in the cache's precision.
+pub(crate) enum KvRow<'a> {
+    F16(&'a [f16]),
+    F32(&'a [f32]),
+}
+
 enum Store {
     F16(Buf<f16>),
     F32(Buf<f32>),
@@ -328,11 +334,32 @@ impl KvCache {
         }
     }
 
-    /// Reads the key (or value) of one head at position `pos` into `out` as f32.
+    /// The key (or value) of one head at position `pos`, as stored.
+    ///
+    /// # Safety
+    /// No thread writes that position while the row is borrowed.
+    #[inline]
+    pub(crate) unsafe fn row(
+        &self,
+        layer: usize,
+        head: usize,
+        pos: usize,
+        value: bool,
+    ) -> KvRow<'_> {
+        let l = &self.layers[layer];
+        let d = l.shape.head_dim;
+        let at = (head * l.slots + l.slot(pos)) * d;
+        match if value { &l.v } else { &l.k } {
+            Store::F16(b) => KvRow::F16(b.slice(at..at + d)),
+            Store::F32(b) => KvRow::F32(b.slice(at..at + d)),
+        }
+    }
+
+    /// Reads the key (or value) of one head at position `pos` into `out` as f32 (tests).
     ///
     /// # Safety
     /// No thread writes that position during the call.
-    #[inline]
+    #[cfg(test)]
     pub(crate) unsafe fn read(
         &self,
         layer: usize,

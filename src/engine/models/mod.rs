@@ -9,6 +9,7 @@
 //! reused.
 
 mod gemma3;
+mod head_ops;
 mod llama;
 mod load;
 mod phi3;

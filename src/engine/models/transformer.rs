@@ -30,10 +30,11 @@
 //! Numerics follow ggml: RMS norm sums squares in f64; activations are quantized per matrix
 //! input as ggml quantizes them; keys and values are stored in f16 (f32 in reference mode).
 
+use super::head_ops;
 use super::rope::Rope;
 use super::{CausalLm, Logits, ModelInfo, SeqInput};
 use crate::engine::error::{EngineError, Result};
-use crate::engine::kv_cache::{KvCache, KvPrecision, LayerShape};
+use crate::engine::kv_cache::{KvCache, KvPrecision, KvRow, LayerShape};
 use crate::engine::quant::{ActKind, Activations, Matrix, GROUP};
 use crate::engine::threads::{self, Buf, Member};
 use std::sync::Mutex;
@@ -401,31 +402,6 @@ fn silu(x: f32) -> f32 {
     x / (1.0 + (-x).exp())
 }
 
-/// `Σ a·b` in sixteen lanes (vectorizable without reassociation), then combined pairwise.
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut lanes = [0f32; 16];
-    let chunks = a.len() / 16;
-    for c in 0..chunks {
-        let (x, y) = (&a[16 * c..16 * c + 16], &b[16 * c..16 * c + 16]);
-        for i in 0..16 {
-            lanes[i] = x[i].mul_add(y[i], lanes[i]);
-        }
-    }
-    let mut tail = 0f32;
-    for i in 16 * chunks..a.len() {
-        tail = a[i].mul_add(b[i], tail);
-    }
-    let mut width = 16;
-    while width > 1 {
-        width /= 2;
-        for i in 0..width {
-            lanes[i] += lanes[i + width];
-        }
-    }
-    lanes[0] + tail
-}
-
 impl CausalLm for Transformer {
     fn info(&self) -> &ModelInfo {
         &self.hyper.info
@@ -762,11 +738,9 @@ impl Pass<'_> {
                 let span = hi + 1 - lo;
                 let base = info.hidden;
                 let scores = mine.slice_mut(base..base + QUERY_BLOCK * span);
-                let kv_row =
-                    mine.slice_mut(base + QUERY_BLOCK * span..base + QUERY_BLOCK * span + hd);
                 // Scores.
                 for kp in lo..=hi {
-                    cache.read(li, kvh, kp, false, kv_row);
+                    let key = cache.row(li, kvh, kp, false);
                     for qi in 0..nq {
                         let pos = first_pos + qi;
                         if kp > pos || kp < lo_of(pos) {
@@ -774,7 +748,11 @@ impl Pass<'_> {
                         }
                         let r = plan.row0 + q0 + qi;
                         let q = s.qkv.slice(r * stride + h * hd..r * stride + (h + 1) * hd);
-                        scores[qi * span + (kp - lo)] = dot(q, kv_row) * scale;
+                        let qk = match key {
+                            KvRow::F16(k) => head_ops::dot_f16(q, k),
+                            KvRow::F32(k) => head_ops::dot(q, k),
+                        };
+                        scores[qi * span + (kp - lo)] = qk * scale;
                     }
                 }
                 // Softmax per query over its own keys.
@@ -797,7 +775,7 @@ impl Pass<'_> {
                 }
                 // Weighted values.
                 for kp in lo..=hi {
-                    cache.read(li, kvh, kp, true, kv_row);
+                    let value = cache.row(li, kvh, kp, true);
                     for qi in 0..nq {
                         let pos = first_pos + qi;
                         if kp > pos || kp < lo_of(pos) {
@@ -806,8 +784,9 @@ impl Pass<'_> {
                         let p = scores[qi * span + (kp - lo)];
                         let r = plan.row0 + q0 + qi;
                         let out = s.attn.slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd);
-                        for (o, &v) in out.iter_mut().zip(kv_row.iter()) {
-                            *o = p.mul_add(v, *o);
+                        match value {
+                            KvRow::F16(v) => head_ops::add_scaled_f16(out, p, v),
+                            KvRow::F32(v) => head_ops::add_scaled(out, p, v),
                         }
                     }
                 }
