@@ -166,8 +166,13 @@ fn check(name: &str) {
         }
     }
     eprintln!(
-        "{name}: greedy continuations equal to llama.cpp's: {equal}/{} (others part at near ties, largest margin {worst:.4})",
-        fixture.cases.len()
+        "{name}: greedy continuations equal to llama.cpp's: {equal}/{}{}",
+        fixture.cases.len(),
+        if equal < fixture.cases.len() {
+            format!(" (the others part where its top two are within {worst:.4} nats)")
+        } else {
+            String::new()
+        }
     );
     // The decode steps of the continuations, once more position by position: llama.cpp's
     // distribution after each token it picked, from our cache fed one token at a time.
