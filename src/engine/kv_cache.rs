@@ -4,9 +4,12 @@
 //! be truncated back to a shared prompt prefix, extended with a new suffix, and copied so that
 //! several continuations start from the same prefix.
 //!
-//! Each layer stores keys and values as `[kv_head][slot][head_dim]`, in f16 as llama.cpp does
-//! by default (half the memory traffic of f32 in attention; f32 on request for reference
-//! runs). A layer that attends to the whole context has one slot per position and doubles
+//! Each layer stores values as `[kv_head][slot][head_dim]` and keys in tiles of
+//! [`KEY_TILE`] slots, dimension-major within a tile (`[kv_head][tile][head_dim][KEY_TILE]`),
+//! so that attention scores a query against a whole tile with one multiply-add per dimension
+//! across the tile's keys (see `head_ops::tile_scores`). Both are f16 as llama.cpp stores
+//! them by default (half the memory traffic of f32 in attention; f32 on request for reference
+//! runs). Slots are allocated in whole tiles. A layer that attends to the whole context has one slot per position and doubles
 //! its capacity when full. A sliding-window layer (Gemma's local layers) keeps only its
 //! window: a ring of `window + n` slots, position `p` in slot `p % slots`, where `n` is the
 //! most new positions one forward pass has written (every new query must still see the
@@ -35,7 +38,10 @@ pub struct LayerShape {
     pub window: Option<usize>,
 }
 
-/// One head's key or value at one position, in the cache's precision.
+/// Keys per tile of the key store.
+pub(crate) const KEY_TILE: usize = 16;
+
+/// One head's value at one position, or its keys of one tile, in the cache's precision.
 pub(crate) enum KvRow<'a> {
     F16(&'a [f16]),
     F32(&'a [f32]),
@@ -95,11 +101,31 @@ struct LayerKv {
 
 impl LayerKv {
     fn slot(&self, pos: usize) -> usize {
-        match self.shape.window {
-            Some(_) => pos % self.slots,
-            None => pos,
-        }
+        slot_of(self.shape.window, self.slots, pos)
     }
+
+    /// Where the value of `head` at `slot` starts.
+    fn value_at(&self, head: usize, slot: usize) -> usize {
+        (head * self.slots + slot) * self.shape.head_dim
+    }
+
+    /// Where dimension 0 of the key of `head` at `slot` is; dimension `d` is `d * KEY_TILE`
+    /// further.
+    fn key_at(&self, head: usize, slot: usize) -> usize {
+        key_index(self.slots, self.shape.head_dim, head, slot)
+    }
+}
+
+fn slot_of(window: Option<usize>, slots: usize, pos: usize) -> usize {
+    match window {
+        Some(_) => pos % slots,
+        None => pos,
+    }
+}
+
+fn key_index(slots: usize, head_dim: usize, head: usize, slot: usize) -> usize {
+    let tile = slot / KEY_TILE;
+    (head * slots + tile * KEY_TILE) * head_dim + slot % KEY_TILE
 }
 
 /// The cache of one sequence: one entry per layer and the number of positions filled.
@@ -265,41 +291,53 @@ impl KvCache {
             }
             let new_slots = match layer.shape.window {
                 Some(_) => want.div_ceil(64) * 64,
-                None => want
-                    .max(layer.slots * 2)
-                    .max(256)
-                    .min(self.max_len.max(want)),
+                None => {
+                    want.max(layer.slots * 2)
+                        .max(256)
+                        .min(self.max_len.max(want))
+                        .div_ceil(KEY_TILE)
+                        * KEY_TILE
+                }
             };
             let old_slots = layer.slots;
             let old_window = layer.shape.window;
-            // Grow each store: heads are laid out [head][slot][dim], so positions move.
-            for store in [&mut layer.k, &mut layer.v] {
-                let mut grown = Store::new(self.precision);
-                grown.resize(h * new_slots * d);
-                if len > 0 && old_slots > 0 {
-                    let held = len.min(old_slots);
-                    for head in 0..h {
-                        for pos in len - held..len {
-                            let from_slot = match old_window {
-                                Some(_) => pos % old_slots,
-                                None => pos,
-                            };
-                            let to_slot = match old_window {
-                                Some(_) => pos % new_slots,
-                                None => pos,
-                            };
+            // Grow each store: heads are laid out by slot within a head, so positions move.
+            let mut grown = [Store::new(self.precision), Store::new(self.precision)];
+            for store in &mut grown {
+                store.resize(h * new_slots * d);
+            }
+            if len > 0 && old_slots > 0 {
+                let held = len.min(old_slots);
+                for head in 0..h {
+                    for pos in len - held..len {
+                        let from = slot_of(old_window, old_slots, pos);
+                        let to = slot_of(old_window, new_slots, pos);
+                        let (k_from, k_to) = (
+                            key_index(old_slots, d, head, from),
+                            key_index(new_slots, d, head, to),
+                        );
+                        for dim in 0..d {
                             copy_row(
-                                store,
-                                &mut grown,
-                                (head * old_slots + from_slot) * d,
-                                (head * new_slots + to_slot) * d,
-                                d,
+                                &layer.k,
+                                &mut grown[0],
+                                k_from + dim * KEY_TILE,
+                                k_to + dim * KEY_TILE,
+                                1,
                             );
                         }
+                        copy_row(
+                            &layer.v,
+                            &mut grown[1],
+                            (head * old_slots + from) * d,
+                            (head * new_slots + to) * d,
+                            d,
+                        );
                     }
                 }
-                *store = grown;
             }
+            let [k, v] = grown;
+            layer.k = k;
+            layer.v = v;
             layer.slots = new_slots;
         }
     }
@@ -322,36 +360,83 @@ impl KvCache {
     pub(crate) unsafe fn write(&self, layer: usize, head: usize, pos: usize, k: &[f32], v: &[f32]) {
         let l = &self.layers[layer];
         let d = l.shape.head_dim;
-        let at = (head * l.slots + l.slot(pos)) * d;
-        for (store, src) in [(&l.k, k), (&l.v, v)] {
-            match store {
-                Store::F16(b) => {
-                    use half::slice::HalfFloatSliceExt;
-                    b.slice_mut(at..at + d).convert_from_f32_slice(src);
+        let slot = l.slot(pos);
+        let at = l.value_at(head, slot);
+        match &l.v {
+            Store::F16(b) => {
+                use half::slice::HalfFloatSliceExt;
+                b.slice_mut(at..at + d).convert_from_f32_slice(v);
+            }
+            Store::F32(b) => b.slice_mut(at..at + d).copy_from_slice(v),
+        }
+        // A key goes down one column of its tile.
+        let at = l.key_at(head, slot);
+        match &l.k {
+            Store::F16(b) => {
+                use half::slice::HalfFloatSliceExt;
+                let mut half = [f16::ZERO; 64];
+                for (c, part) in k.chunks(64).enumerate() {
+                    half[..part.len()].convert_from_f32_slice(part);
+                    for (i, &x) in half[..part.len()].iter().enumerate() {
+                        let dim = 64 * c + i;
+                        b.slice_mut(at + dim * KEY_TILE..at + dim * KEY_TILE + 1)[0] = x;
+                    }
                 }
-                Store::F32(b) => b.slice_mut(at..at + d).copy_from_slice(src),
+            }
+            Store::F32(b) => {
+                for (dim, &x) in k.iter().enumerate() {
+                    b.slice_mut(at + dim * KEY_TILE..at + dim * KEY_TILE + 1)[0] = x;
+                }
             }
         }
     }
 
-    /// The key (or value) of one head at position `pos`, as stored.
+    /// The values of one head at the `n` positions `first..first + n`, consecutive rows of
+    /// `head_dim`, as stored. The positions must not cross a multiple of [`KEY_TILE`] unless
+    /// the layer holds every position (a tile of slots never wraps around a ring).
     ///
     /// # Safety
-    /// No thread writes that position while the row is borrowed.
+    /// No thread writes those positions while the rows are borrowed.
     #[inline]
-    pub(crate) unsafe fn row(
+    pub(crate) unsafe fn value_rows(
         &self,
         layer: usize,
         head: usize,
-        pos: usize,
-        value: bool,
+        first: usize,
+        n: usize,
     ) -> KvRow<'_> {
         let l = &self.layers[layer];
         let d = l.shape.head_dim;
-        let at = (head * l.slots + l.slot(pos)) * d;
-        match if value { &l.v } else { &l.k } {
-            Store::F16(b) => KvRow::F16(b.slice(at..at + d)),
-            Store::F32(b) => KvRow::F32(b.slice(at..at + d)),
+        let slot = l.slot(first);
+        assert!(
+            slot + n <= l.slots,
+            "value rows {first}+{n} wrap around the ring"
+        );
+        let at = l.value_at(head, slot);
+        match &l.v {
+            Store::F16(b) => KvRow::F16(b.slice(at..at + n * d)),
+            Store::F32(b) => KvRow::F32(b.slice(at..at + n * d)),
+        }
+    }
+
+    /// The keys of one head at the [`KEY_TILE`] positions `first..first + KEY_TILE`
+    /// (`first` a multiple of `KEY_TILE`), dimension-major: element `d * KEY_TILE + j` is
+    /// dimension `d` of the key at `first + j`. Positions of the tile that are not held hold
+    /// stale or zero keys.
+    ///
+    /// # Safety
+    /// No thread writes a key of the tile while it is borrowed.
+    #[inline]
+    pub(crate) unsafe fn key_tile(&self, layer: usize, head: usize, first: usize) -> KvRow<'_> {
+        debug_assert_eq!(first % KEY_TILE, 0);
+        let l = &self.layers[layer];
+        let n = l.shape.head_dim * KEY_TILE;
+        // An aligned tile of positions is an aligned tile of slots (slots come in whole
+        // tiles), also in a ring.
+        let at = l.key_at(head, l.slot(first));
+        match &l.k {
+            Store::F16(b) => KvRow::F16(b.slice(at..at + n)),
+            Store::F32(b) => KvRow::F32(b.slice(at..at + n)),
         }
     }
 
@@ -370,14 +455,17 @@ impl KvCache {
     ) {
         let l = &self.layers[layer];
         let d = l.shape.head_dim;
-        let at = (head * l.slots + l.slot(pos)) * d;
-        let store = if value { &l.v } else { &l.k };
-        match store {
-            Store::F16(b) => {
-                use half::slice::HalfFloatSliceExt;
-                b.slice(at..at + d).convert_to_f32_slice(out);
-            }
-            Store::F32(b) => out.copy_from_slice(b.slice(at..at + d)),
+        let slot = l.slot(pos);
+        let (store, at, step) = if value {
+            (&l.v, l.value_at(head, slot), 1)
+        } else {
+            (&l.k, l.key_at(head, slot), KEY_TILE)
+        };
+        for (dim, o) in out[..d].iter_mut().enumerate() {
+            *o = match store {
+                Store::F16(b) => b.slice(at + dim * step..at + dim * step + 1)[0].to_f32(),
+                Store::F32(b) => b.slice(at + dim * step..at + dim * step + 1)[0],
+            };
         }
     }
 

@@ -1,59 +1,144 @@
-//! The vector operations attention does on one head: the dot product of a query with a key,
-//! and a weighted value added to an output row, with keys and values read straight from the
-//! cache, f32 or f16.
+//! The vector operations attention does on one head: scores of queries against a tile of
+//! keys, and a weighted value added to an output row, read straight from the cache (f32 or
+//! f16).
 //!
-//! Why a module: a decode step at a long context reads the whole KV cache once per query head,
-//! as many bytes as the weights at a thousand positions for SmolLM2. Converting each f16 row
-//! into a scratch row first and then reading it again doubled that traffic; here the
-//! conversion happens in registers.
+//! Scores: the cache stores keys dimension-major in tiles of [`KEY_TILE`] positions
+//! (`crate::engine::kv_cache`), so a query is scored against a whole tile with one
+//! multiply-add per dimension across the tile's keys, with no horizontal sums, and a tile
+//! converted from f16 once is scored for every query of the heads that share it. Each score is
+//! `Σ_d q[d]·k[d]` summed in order of `d` with one fused multiply-add each, in its own lane:
+//! it does not depend on the vector width, on which queries it is computed with, or on how a
+//! prompt is split into passes (tested).
 //!
-//! Every variant sums in the same order — sixteen lanes, element `i` into lane `i % 16`, the
-//! lanes combined pairwise, then the tail — and converting f16 to f32 is exact, so the f16
-//! and f32 paths and the SIMD and scalar code give bit-identical results (tested).
+//! Weighted values convert f16 in registers (converting each row into a scratch row first and
+//! reading it again doubled the traffic of a decode step at a long context). Every variant
+//! does one fused multiply-add per element and converting f16 to f32 is exact, so the f16 and
+//! f32 paths and the SIMD and scalar code give bit-identical results (tested).
 
+use crate::engine::kv_cache::KEY_TILE;
 use half::f16;
 
-/// `Σ a·b` in sixteen lanes (vectorizable without reassociation), then combined pairwise.
+/// `out[q][j] = Σ_d qs[q][d] · tile[d · KEY_TILE + j]`, in order of `d`, one fused
+/// multiply-add each: the scores of `Q` queries against a tile of keys (`tile` is
+/// dimension-major, `qs[q].len()` dimensions). `out` is overwritten.
 #[inline]
-pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut lanes = [0f32; 16];
-    let chunks = a.len() / 16;
-    for c in 0..chunks {
-        let (x, y) = (&a[16 * c..16 * c + 16], &b[16 * c..16 * c + 16]);
-        for i in 0..16 {
-            lanes[i] = x[i].mul_add(y[i], lanes[i]);
-        }
+pub fn tile_scores<const Q: usize>(qs: &[&[f32]; Q], tile: &[f32], out: &mut [[f32; KEY_TILE]; Q]) {
+    let dims = qs.first().map_or(0, |q| q.len());
+    assert!(qs.iter().all(|q| q.len() == dims) && tile.len() >= dims * KEY_TILE);
+    #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+    {
+        // SAFETY: the feature is enabled at compile time; the lengths were checked above.
+        unsafe { x86::tile_scores(qs, tile, out) }
     }
-    let mut tail = 0f32;
-    for i in 16 * chunks..a.len() {
-        tail = a[i].mul_add(b[i], tail);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
+    {
+        tile_scores_scalar(qs, tile, out)
     }
-    combine(lanes) + tail
 }
 
-fn combine(mut lanes: [f32; 16]) -> f32 {
-    let mut width = 16;
-    while width > 1 {
-        width /= 2;
-        for i in 0..width {
-            lanes[i] += lanes[i + width];
+#[allow(dead_code)] // the reference of the SIMD path, and its fallback elsewhere
+fn tile_scores_scalar<const Q: usize>(
+    qs: &[&[f32]; Q],
+    tile: &[f32],
+    out: &mut [[f32; KEY_TILE]; Q],
+) {
+    for (q, row) in qs.iter().zip(out.iter_mut()) {
+        *row = [0.0; KEY_TILE];
+        for (d, &x) in q.iter().enumerate() {
+            let keys = &tile[d * KEY_TILE..(d + 1) * KEY_TILE];
+            for (o, &k) in row.iter_mut().zip(keys) {
+                *o = x.mul_add(k, *o);
+            }
         }
     }
-    lanes[0]
 }
 
-/// [`dot`] of `a` with the f16 row `b`, in the same order.
+/// Softmax of `row` in place: `e^(v - max) / Σ e^(v - max)`, the exponential [`exp`] and the
+/// sum in f64 over eight lanes (element `i` into lane `i % 8`, the lanes combined pairwise),
+/// so that it vectorizes and gives the same bits at any vector width.
+pub fn softmax_in_place(row: &mut [f32]) {
+    let mut lanes = [f32::NEG_INFINITY; 8];
+    let mut chunks = row.chunks_exact(8);
+    for c in &mut chunks {
+        for (m, &v) in lanes.iter_mut().zip(c) {
+            *m = m.max(v);
+        }
+    }
+    for (m, &v) in lanes.iter_mut().zip(chunks.remainder()) {
+        *m = m.max(v);
+    }
+    let max = lanes.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    let mut sums = [0f64; 8];
+    let mut chunks = row.chunks_exact_mut(8);
+    for c in &mut chunks {
+        for (s, v) in sums.iter_mut().zip(c.iter_mut()) {
+            *v = exp(*v - max);
+            *s += *v as f64;
+        }
+    }
+    for (s, v) in sums.iter_mut().zip(chunks.into_remainder().iter_mut()) {
+        *v = exp(*v - max);
+        *s += *v as f64;
+    }
+    let sum =
+        ((sums[0] + sums[4]) + (sums[2] + sums[6])) + ((sums[1] + sums[5]) + (sums[3] + sums[7]));
+    let inv = (1.0 / sum) as f32;
+    row.iter_mut().for_each(|v| *v *= inv);
+}
+
+/// `e^x` for `x ≤ 88`, within 2 ulp (Cephes' `expf`: `x = n·ln 2 + r`, a degree-7 polynomial
+/// in `r`, scaled by `2^n`), 0 below -87.3. Our own rather than libm's so that it
+/// vectorizes and gives the same bits on every machine and C library.
 #[inline]
-pub fn dot_f16(a: &[f32], b: &[f16]) -> f32 {
-    debug_assert_eq!(a.len(), b.len());
+pub fn exp(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const LOW: f32 = -87.336_55;
+    // Comparisons rather than `max`, so that NaN stays NaN.
+    let clamped = if x < LOW { LOW } else { x };
+    let n = (clamped * LOG2_E).round_ties_even();
+    let r = n.mul_add(-LN2_HI, clamped);
+    let r = n.mul_add(-LN2_LO, r);
+    let mut p = 1.987_569_1e-4f32;
+    p = p.mul_add(r, 1.398_199_9e-3);
+    p = p.mul_add(r, 8.333_452e-3);
+    p = p.mul_add(r, 4.166_579_6e-2);
+    p = p.mul_add(r, 1.666_666_5e-1);
+    p = p.mul_add(r, 0.5);
+    let e = p.mul_add(r * r, r) + 1.0;
+    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    let y = e * scale;
+    if x < LOW {
+        0.0
+    } else {
+        y
+    }
+}
+
+/// `out += Σ_k probs[k] · rows[k]` over `probs.len()` consecutive rows of `out.len()` values,
+/// in order of `k` with one fused multiply-add per element: the same bits as
+/// [`add_scaled`] once per row, with the output held in registers across the rows.
+pub fn weighted_rows(out: &mut [f32], probs: &[f32], rows: &[f32]) {
+    let d = out.len();
+    assert!(rows.len() >= probs.len() * d);
+    for (k, &p) in probs.iter().enumerate() {
+        add_scaled(out, p, &rows[k * d..(k + 1) * d]);
+    }
+}
+
+/// [`weighted_rows`] of f16 rows.
+pub fn weighted_rows_f16(out: &mut [f32], probs: &[f32], rows: &[f16]) {
+    let d = out.len();
+    assert!(rows.len() >= probs.len() * d);
     #[cfg(all(
         target_arch = "x86_64",
         target_feature = "f16c",
         target_feature = "fma"
     ))]
     {
-        // SAFETY: the features are enabled at compile time; loads stay inside the slices.
-        unsafe { x86::dot_f16(a, b) }
+        // SAFETY: the features are enabled at compile time; the length was checked above.
+        unsafe { x86::weighted_rows_f16(out, probs, rows) }
     }
     #[cfg(not(all(
         target_arch = "x86_64",
@@ -61,25 +146,10 @@ pub fn dot_f16(a: &[f32], b: &[f16]) -> f32 {
         target_feature = "fma"
     )))]
     {
-        dot_f16_scalar(a, b)
-    }
-}
-
-#[allow(dead_code)] // the reference of the SIMD path, and its fallback elsewhere
-fn dot_f16_scalar(a: &[f32], b: &[f16]) -> f32 {
-    let mut lanes = [0f32; 16];
-    let chunks = a.len() / 16;
-    for c in 0..chunks {
-        for (i, lane) in lanes.iter_mut().enumerate() {
-            let j = 16 * c + i;
-            *lane = a[j].mul_add(b[j].to_f32(), *lane);
+        for (k, &p) in probs.iter().enumerate() {
+            add_scaled_f16_scalar(out, p, &rows[k * d..(k + 1) * d]);
         }
     }
-    let mut tail = 0f32;
-    for i in 16 * chunks..a.len() {
-        tail = a[i].mul_add(b[i].to_f32(), tail);
-    }
-    combine(lanes) + tail
 }
 
 /// `out += p · v`, element by element (one fused multiply-add each).
@@ -90,84 +160,91 @@ pub fn add_scaled(out: &mut [f32], p: f32, v: &[f32]) {
     }
 }
 
-/// [`add_scaled`] of the f16 row `v`.
-#[inline]
-pub fn add_scaled_f16(out: &mut [f32], p: f32, v: &[f16]) {
-    debug_assert_eq!(out.len(), v.len());
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "f16c",
-        target_feature = "fma"
-    ))]
-    {
-        // SAFETY: as in `dot_f16`.
-        unsafe { x86::add_scaled_f16(out, p, v) }
-    }
-    #[cfg(not(all(
-        target_arch = "x86_64",
-        target_feature = "f16c",
-        target_feature = "fma"
-    )))]
-    {
-        add_scaled_f16_scalar(out, p, v)
-    }
-}
-
-#[allow(dead_code)]
+#[allow(dead_code)] // the fallback of `weighted_rows_f16` elsewhere
 fn add_scaled_f16_scalar(out: &mut [f32], p: f32, v: &[f16]) {
     for (o, v) in out.iter_mut().zip(v) {
         *o = p.mul_add(v.to_f32(), *o);
     }
 }
 
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "f16c",
-    target_feature = "fma"
-))]
+#[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
 mod x86 {
-    use super::{combine, f16};
+    use super::{f16, KEY_TILE};
     use std::arch::x86_64::*;
 
+    const _: () = assert!(KEY_TILE == 16, "two 8-lane registers per tile row");
+
     /// Eight halves at `p` as f32.
+    #[cfg(target_feature = "f16c")]
     #[inline]
     unsafe fn load8(p: *const f16) -> __m256 {
         _mm256_cvtph_ps(_mm_loadu_si128(p as *const __m128i))
     }
 
-    pub unsafe fn dot_f16(a: &[f32], b: &[f16]) -> f32 {
-        let n = a.len().min(b.len());
-        let chunks = n / 16;
-        // Lanes 0..8 and 8..16 of the scalar code.
-        let (mut lo, mut hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
-        let (pa, pb) = (a.as_ptr(), b.as_ptr());
-        for c in 0..chunks {
-            let j = 16 * c;
-            lo = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(j)), load8(pb.add(j)), lo);
-            hi = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(j + 8)), load8(pb.add(j + 8)), hi);
+    /// Safety: every query has the same length `n` and `tile` holds `n * KEY_TILE` values.
+    #[inline]
+    pub unsafe fn tile_scores<const Q: usize>(
+        qs: &[&[f32]; Q],
+        tile: &[f32],
+        out: &mut [[f32; KEY_TILE]; Q],
+    ) {
+        let dims = qs.first().map_or(0, |q| q.len());
+        let mut lo = [_mm256_setzero_ps(); Q];
+        let mut hi = [_mm256_setzero_ps(); Q];
+        let t = tile.as_ptr();
+        for d in 0..dims {
+            let k_lo = _mm256_loadu_ps(t.add(d * KEY_TILE));
+            let k_hi = _mm256_loadu_ps(t.add(d * KEY_TILE + 8));
+            for q in 0..Q {
+                let x = _mm256_set1_ps(*qs[q].get_unchecked(d));
+                lo[q] = _mm256_fmadd_ps(x, k_lo, lo[q]);
+                hi[q] = _mm256_fmadd_ps(x, k_hi, hi[q]);
+            }
         }
-        let mut lanes = [0f32; 16];
-        _mm256_storeu_ps(lanes.as_mut_ptr(), lo);
-        _mm256_storeu_ps(lanes.as_mut_ptr().add(8), hi);
-        let mut tail = 0f32;
-        for i in 16 * chunks..n {
-            tail = a[i].mul_add(b[i].to_f32(), tail);
+        for q in 0..Q {
+            _mm256_storeu_ps(out[q].as_mut_ptr(), lo[q]);
+            _mm256_storeu_ps(out[q].as_mut_ptr().add(8), hi[q]);
         }
-        combine(lanes) + tail
     }
 
-    pub unsafe fn add_scaled_f16(out: &mut [f32], p: f32, v: &[f16]) {
-        let n = out.len().min(v.len());
-        let chunks = n / 8;
-        let pv = _mm256_set1_ps(p);
-        let (po, pw) = (out.as_mut_ptr(), v.as_ptr());
-        for c in 0..chunks {
-            let j = 8 * c;
-            let o = _mm256_loadu_ps(po.add(j));
-            _mm256_storeu_ps(po.add(j), _mm256_fmadd_ps(pv, load8(pw.add(j)), o));
+    /// Safety: `rows` holds `probs.len()` rows of `out.len()` values.
+    #[cfg(target_feature = "f16c")]
+    pub unsafe fn weighted_rows_f16(out: &mut [f32], probs: &[f32], rows: &[f16]) {
+        let d = out.len();
+        let (po, pr) = (out.as_mut_ptr(), rows.as_ptr());
+        // Slabs of 64 outputs stay in eight registers across all the rows.
+        let mut at = 0;
+        while at + 64 <= d {
+            let mut acc = [_mm256_setzero_ps(); 8];
+            for (j, a) in acc.iter_mut().enumerate() {
+                *a = _mm256_loadu_ps(po.add(at + 8 * j));
+            }
+            for (k, &p) in probs.iter().enumerate() {
+                let pv = _mm256_set1_ps(p);
+                let row = pr.add(k * d + at);
+                for (j, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_fmadd_ps(pv, load8(row.add(8 * j)), *a);
+                }
+            }
+            for (j, a) in acc.iter().enumerate() {
+                _mm256_storeu_ps(po.add(at + 8 * j), *a);
+            }
+            at += 64;
         }
-        for i in 8 * chunks..n {
-            out[i] = p.mul_add(v[i].to_f32(), out[i]);
+        while at + 8 <= d {
+            let mut a = _mm256_loadu_ps(po.add(at));
+            for (k, &p) in probs.iter().enumerate() {
+                a = _mm256_fmadd_ps(_mm256_set1_ps(p), load8(pr.add(k * d + at)), a);
+            }
+            _mm256_storeu_ps(po.add(at), a);
+            at += 8;
+        }
+        for i in at..d {
+            let mut o = out[i];
+            for (k, &p) in probs.iter().enumerate() {
+                o = p.mul_add(rows[k * d + i].to_f32(), o);
+            }
+            out[i] = o;
         }
     }
 }
@@ -188,38 +265,102 @@ mod tests {
             .collect()
     }
 
-    /// The f16 paths equal the f32 path on the same (exactly converted) values, bit for bit,
-    /// at head sizes with and without a tail.
-    #[test]
-    fn the_f16_paths_equal_the_f32_path_bit_for_bit() {
-        for n in [1, 7, 16, 31, 64, 80, 128, 256, 257] {
-            let a = values(n, n as u32);
-            let b16: Vec<f16> = values(n, 7 + n as u32)
-                .iter()
-                .map(|&v| f16::from_f32(v))
-                .collect();
-            let b32: Vec<f32> = b16.iter().map(|v| v.to_f32()).collect();
-            let want = dot(&a, &b32);
-            assert_eq!(dot_f16(&a, &b16).to_bits(), want.to_bits(), "dot, n = {n}");
-            assert_eq!(
-                dot_f16_scalar(&a, &b16).to_bits(),
-                want.to_bits(),
-                "n = {n}"
-            );
+    /// One score the slow way: in order of the dimension, one fused multiply-add each.
+    fn score(q: &[f32], tile: &[f32], j: usize) -> f32 {
+        q.iter()
+            .enumerate()
+            .fold(0f32, |acc, (d, &x)| x.mul_add(tile[d * KEY_TILE + j], acc))
+    }
 
-            let p = 0.37f32;
-            let mut want = a.clone();
-            add_scaled(&mut want, p, &b32);
-            let mut got = a.clone();
-            add_scaled_f16(&mut got, p, &b16);
-            let mut scalar = a.clone();
-            add_scaled_f16_scalar(&mut scalar, p, &b16);
-            assert_eq!(
-                got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                "add_scaled, n = {n}"
-            );
-            assert_eq!(scalar, want);
+    /// A score is the same whether computed alone, four at a time, by the SIMD or the scalar
+    /// code: what makes batched, chunked and grouped attention agree bit for bit.
+    #[test]
+    fn tile_scores_do_not_depend_on_how_queries_are_grouped() {
+        for dims in [1, 4, 7, 64, 80, 256] {
+            let tile = values(dims * KEY_TILE, dims as u32);
+            let qs: Vec<Vec<f32>> = (0..4).map(|i| values(dims, 100 + i)).collect();
+            let four = [&qs[0][..], &qs[1][..], &qs[2][..], &qs[3][..]];
+            let mut together = [[0f32; KEY_TILE]; 4];
+            tile_scores(&four, &tile, &mut together);
+            let mut scalar = [[0f32; KEY_TILE]; 4];
+            tile_scores_scalar(&four, &tile, &mut scalar);
+            for (i, q) in qs.iter().enumerate() {
+                let mut alone = [[0f32; KEY_TILE]; 1];
+                tile_scores(&[&q[..]], &tile, &mut alone);
+                for j in 0..KEY_TILE {
+                    let want = score(q, &tile, j).to_bits();
+                    assert_eq!(together[i][j].to_bits(), want, "dims {dims}, query {i}");
+                    assert_eq!(alone[0][j].to_bits(), want, "dims {dims}, query {i}");
+                    assert_eq!(scalar[i][j].to_bits(), want, "dims {dims}, query {i}");
+                }
+            }
+        }
+    }
+
+    /// Weighted rows equal one weighted value per row, bit for bit, f16 or f32, at head
+    /// sizes with and without slabs and tails.
+    #[test]
+    fn weighted_rows_equal_one_weighted_value_per_row() {
+        for d in [1, 7, 8, 16, 64, 80, 100, 128, 256] {
+            for n in [0, 1, 5, 16] {
+                let start = values(d, d as u32 + 3);
+                let probs: Vec<f32> = values(n, 11 + n as u32)
+                    .iter()
+                    .map(|v| v.abs() / 4.0)
+                    .collect();
+                let r16: Vec<f16> = values(n * d, 5).iter().map(|&v| f16::from_f32(v)).collect();
+                let r32: Vec<f32> = r16.iter().map(|v| v.to_f32()).collect();
+                let mut want = start.clone();
+                for k in 0..n {
+                    add_scaled(&mut want, probs[k], &r32[k * d..(k + 1) * d]);
+                }
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                let mut got = start.clone();
+                weighted_rows_f16(&mut got, &probs, &r16);
+                assert_eq!(bits(&got), bits(&want), "f16, d {d}, n {n}");
+                let mut got = start.clone();
+                weighted_rows(&mut got, &probs, &r32);
+                assert_eq!(bits(&got), bits(&want), "f32, d {d}, n {n}");
+            }
+        }
+    }
+
+    /// Our exponential is within 2 ulp of the correctly rounded one over the range softmax
+    /// uses, exact at 0, 0 far below, and keeps NaN.
+    #[test]
+    fn exp_is_within_two_ulp() {
+        let mut x = -87.0f32;
+        let mut worst = 0u32;
+        while x < 88.0 {
+            let want = (x as f64).exp() as f32;
+            let got = exp(x);
+            worst = worst.max(got.to_bits().abs_diff(want.to_bits()));
+            x += 0.0137;
+        }
+        assert!(worst <= 2, "{worst} ulp");
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-100.0), 0.0);
+        assert_eq!(exp(f32::NEG_INFINITY), 0.0);
+        assert!(exp(f32::NAN).is_nan());
+    }
+
+    #[test]
+    fn softmax_sums_to_one_and_keeps_the_order() {
+        for n in [1, 3, 8, 9, 100, 1500] {
+            let mut row = values(n, n as u32 + 40);
+            let before = row.clone();
+            softmax_in_place(&mut row);
+            let sum: f64 = row.iter().map(|&v| v as f64).sum();
+            assert!((sum - 1.0).abs() < 1e-5, "n {n}: {sum}");
+            let max = before.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            for (p, b) in row.iter().zip(&before) {
+                let want = ((*b - max) as f64).exp()
+                    / before
+                        .iter()
+                        .map(|&v| ((v - max) as f64).exp())
+                        .sum::<f64>();
+                assert!((*p as f64 - want).abs() < 1e-6 * want.max(1e-3), "n {n}");
+            }
         }
     }
 }

@@ -34,7 +34,7 @@ use super::head_ops;
 use super::rope::Rope;
 use super::{CausalLm, Logits, ModelInfo, SeqInput};
 use crate::engine::error::{EngineError, Result};
-use crate::engine::kv_cache::{KvCache, KvPrecision, KvRow, LayerShape};
+use crate::engine::kv_cache::{KvCache, KvPrecision, KvRow, LayerShape, KEY_TILE};
 use crate::engine::quant::{ActKind, Activations, Matrix, GROUP};
 use crate::engine::threads::{self, Buf, Member};
 use std::sync::Mutex;
@@ -360,17 +360,17 @@ impl Scratch {
         while self.member.len() < threads {
             self.member.push(Buf::default());
         }
-        let per_member = member_scratch_len(hidden, hd, max_kv);
+        let per_member = member_scratch_len(hidden, hd, info.heads / info.kv_heads.max(1), max_kv);
         for b in &mut self.member[..threads] {
             b.resize(per_member);
         }
     }
 }
 
-/// Per-member scratch: a hidden row, then per query of a block: scores over the keys, and
-/// two head-sized rows (a key or value as f32, an output accumulator).
-fn member_scratch_len(hidden: usize, hd: usize, max_kv: usize) -> usize {
-    hidden + QUERY_BLOCK * (max_kv + hd) + 2 * hd
+/// Per-member scratch: a hidden row; then for attention a tile of keys as f32 and the scores
+/// over the keys of every query of a task (`group` heads × a block of rows).
+fn member_scratch_len(hidden: usize, hd: usize, group: usize, max_kv: usize) -> usize {
+    hidden + KEY_TILE * hd + group * QUERY_BLOCK * max_kv
 }
 
 /// `out = x / rms(x) · w`, as ggml (`rms_norm` then `mul`): squares summed in f64.
@@ -698,8 +698,14 @@ impl Pass<'_> {
         });
     }
 
-    /// Softmax attention of each query row against its sequence's cache, in blocks of query
-    /// rows per (sequence, head) so that a key is converted once per block.
+    /// Softmax attention of each query row against its sequence's cache.
+    ///
+    /// A task is one block of a sequence's query rows against one KV head, for all the query
+    /// heads that share it, so that each tile of keys is converted once for all of them and
+    /// scored four queries at a time ([`head_ops::tile_scores`]). When that leaves too few
+    /// tasks to keep every member busy (one sequence decoding), a task takes one query head
+    /// instead. Either way each score and each output is computed by the same operations in
+    /// the same order, so the split does not change any result.
     fn attention(&self, me: &Member<'_>, li: usize, layer: &Layer) {
         let model = self.model;
         let info = &model.hyper.info;
@@ -711,22 +717,28 @@ impl Pass<'_> {
         let q_w = heads * hd;
         let scale = model.hyper.attention_scale;
         let window = layer.sliding_window;
-        // Tasks: for each sequence, each head, each block of its rows.
         let blocks_of = |plan: &SeqPlan| plan.n.div_ceil(QUERY_BLOCK);
-        let total: usize = s.seqs.iter().map(|p| blocks_of(p) * heads).sum();
+        let blocks: usize = s.seqs.iter().map(blocks_of).sum();
+        let per_task = if blocks * kv_heads >= 4 * me.threads() {
+            group
+        } else {
+            1
+        };
+        let units = heads / per_task;
         let mine = &s.member[me.id()];
-        me.for_each_split(total, 1, 4, |tasks| unsafe {
+        me.for_each_split(blocks * units, 1, 4, |tasks| unsafe {
             for task in tasks {
                 // Find the task's sequence.
                 let mut t = task;
                 let mut si = 0;
-                while t >= blocks_of(&s.seqs[si]) * heads {
-                    t -= blocks_of(&s.seqs[si]) * heads;
+                while t >= blocks_of(&s.seqs[si]) * units {
+                    t -= blocks_of(&s.seqs[si]) * units;
                     si += 1;
                 }
                 let plan = s.seqs[si];
-                let (h, b) = (t % heads, t / heads);
-                let kvh = h / group;
+                let (unit, b) = (t % units, t / units);
+                let h0 = unit * per_task;
+                let kvh = h0 / group;
                 let q0 = b * QUERY_BLOCK;
                 let nq = QUERY_BLOCK.min(plan.n - q0);
                 let cache = self.caches[si];
@@ -736,59 +748,82 @@ impl Pass<'_> {
                 let lo_of = |pos: usize| window.map_or(0, |w| (pos + 1).saturating_sub(w));
                 let (lo, hi) = (lo_of(first_pos), last_pos);
                 let span = hi + 1 - lo;
+                // Scratch after the hidden row: a key tile, the scores.
                 let base = info.hidden;
-                let scores = mine.slice_mut(base..base + QUERY_BLOCK * span);
-                // Scores.
-                for kp in lo..=hi {
-                    let key = cache.row(li, kvh, kp, false);
-                    for qi in 0..nq {
-                        let pos = first_pos + qi;
-                        if kp > pos || kp < lo_of(pos) {
-                            continue;
+                let tile_buf = mine.slice_mut(base..base + KEY_TILE * hd);
+                let at = base + KEY_TILE * hd;
+                // The task's queries: (head h0 + i / nq, row i % nq) for i in 0..n_queries.
+                let n_queries = per_task * nq;
+                let scores = mine.slice_mut(at..at + n_queries * span);
+                let row_of = |i: usize| plan.row0 + q0 + i % nq;
+                let query = |i: usize| {
+                    let (h, r) = (h0 + i / nq, row_of(i));
+                    s.qkv.slice(r * stride + h * hd..r * stride + (h + 1) * hd)
+                };
+                // Scores, a tile of keys at a time.
+                let mut first = lo / KEY_TILE * KEY_TILE;
+                while first <= hi {
+                    let tile: &[f32] = match cache.key_tile(li, kvh, first) {
+                        KvRow::F16(t) => {
+                            use half::slice::HalfFloatSliceExt;
+                            t.convert_to_f32_slice(tile_buf);
+                            tile_buf
                         }
-                        let r = plan.row0 + q0 + qi;
-                        let q = s.qkv.slice(r * stride + h * hd..r * stride + (h + 1) * hd);
-                        let qk = match key {
-                            KvRow::F16(k) => head_ops::dot_f16(q, k),
-                            KvRow::F32(k) => head_ops::dot(q, k),
+                        KvRow::F32(t) => t,
+                    };
+                    let keys = first.max(lo)..(first + KEY_TILE).min(hi + 1);
+                    let mut i = 0;
+                    while i < n_queries {
+                        let mut out = [[0f32; KEY_TILE]; 4];
+                        let n = if n_queries - i >= 4 {
+                            let qs = [query(i), query(i + 1), query(i + 2), query(i + 3)];
+                            head_ops::tile_scores(&qs, tile, &mut out);
+                            4
+                        } else {
+                            let mut one = [[0f32; KEY_TILE]; 1];
+                            head_ops::tile_scores(&[query(i)], tile, &mut one);
+                            out[0] = one[0];
+                            1
                         };
-                        scores[qi * span + (kp - lo)] = qk * scale;
+                        for (j, row) in out[..n].iter().enumerate() {
+                            let dst = &mut scores[(i + j) * span..(i + j + 1) * span];
+                            for kp in keys.clone() {
+                                dst[kp - lo] = row[kp - first] * scale;
+                            }
+                        }
+                        i += n;
                     }
+                    first += KEY_TILE;
                 }
                 // Softmax per query over its own keys.
-                for qi in 0..nq {
-                    let pos = first_pos + qi;
+                for i in 0..n_queries {
+                    let pos = first_pos + i % nq;
                     let (a, z) = (lo_of(pos) - lo, pos - lo);
-                    let row = &mut scores[qi * span + a..qi * span + z + 1];
-                    let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-                    let mut sum = 0f64;
-                    for v in row.iter_mut() {
-                        *v = (*v - max).exp();
-                        sum += *v as f64;
-                    }
-                    let inv = (1.0 / sum) as f32;
-                    row.iter_mut().for_each(|v| *v *= inv);
-                    let r = plan.row0 + q0 + qi;
+                    head_ops::softmax_in_place(&mut scores[i * span + a..i * span + z + 1]);
+                    let (h, r) = (h0 + i / nq, row_of(i));
                     s.attn
                         .slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd)
                         .fill(0.0);
                 }
-                // Weighted values.
-                for kp in lo..=hi {
-                    let value = cache.row(li, kvh, kp, true);
-                    for qi in 0..nq {
-                        let pos = first_pos + qi;
-                        if kp > pos || kp < lo_of(pos) {
+                // Weighted values, a tile of positions at a time (a tile never wraps around
+                // a ring), each query's output held in registers across the tile.
+                let mut first = lo / KEY_TILE * KEY_TILE;
+                while first <= hi {
+                    for i in 0..n_queries {
+                        let pos = first_pos + i % nq;
+                        let (a, b) = (first.max(lo_of(pos)), (first + KEY_TILE).min(pos + 1));
+                        if a >= b {
                             continue;
                         }
-                        let p = scores[qi * span + (kp - lo)];
-                        let r = plan.row0 + q0 + qi;
+                        let probs = &scores[i * span + (a - lo)..i * span + (b - lo)];
+                        let (h, r) = (h0 + i / nq, row_of(i));
                         let out = s.attn.slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd);
-                        match value {
-                            KvRow::F16(v) => head_ops::add_scaled_f16(out, p, v),
-                            KvRow::F32(v) => head_ops::add_scaled(out, p, v),
+                        match cache.value_rows(li, kvh, a, b - a) {
+                            KvRow::F16(v) => head_ops::weighted_rows_f16(out, probs, v),
+                            KvRow::F32(v) => head_ops::weighted_rows(out, probs, v),
                         }
                     }
+                    first += KEY_TILE;
                 }
             }
         });
