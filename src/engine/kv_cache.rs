@@ -9,8 +9,8 @@
 //! so that attention scores a query against a whole tile with one multiply-add per dimension
 //! across the tile's keys (see `head_ops::tile_scores`). Both are f16 as llama.cpp stores
 //! them by default (half the memory traffic of f32 in attention; f32 on request for reference
-//! runs). Slots are allocated in whole tiles. A layer that attends to the whole context has one slot per position and doubles
-//! its capacity when full. A sliding-window layer (Gemma's local layers) keeps only its
+//! runs). Slots are allocated in whole tiles. A layer that attends to the whole context has
+//! one slot per position and doubles its capacity when full. A sliding-window layer (Gemma's local layers) keeps only its
 //! window: a ring of `window + n` slots, position `p` in slot `p % slots`, where `n` is the
 //! most new positions one forward pass has written (every new query must still see the
 //! `window - 1` keys before it while the pass's own keys are being written).
@@ -306,7 +306,15 @@ impl KvCache {
             for store in &mut grown {
                 store.resize(h * new_slots * d);
             }
-            if len > 0 && old_slots > 0 {
+            if len > 0 && old_slots > 0 && old_window.is_none() {
+                // Positions keep their slots: copy each head's filled tiles and rows whole.
+                let tiles = len.div_ceil(KEY_TILE) * KEY_TILE;
+                for head in 0..h {
+                    let (from, to) = (head * old_slots * d, head * new_slots * d);
+                    copy_row(&layer.k, &mut grown[0], from, to, tiles * d);
+                    copy_row(&layer.v, &mut grown[1], from, to, len * d);
+                }
+            } else if len > 0 && old_slots > 0 {
                 let held = len.min(old_slots);
                 for head in 0..h {
                     for pos in len - held..len {
@@ -539,6 +547,29 @@ mod tests {
         fill(&mut c, 100);
         for p in 160 - 8..160 {
             assert_eq!(key(&c, 0, p), [p as f32, 0.0, 0.0, 1.0]);
+        }
+    }
+
+    #[test]
+    fn a_full_context_layer_keeps_every_key_and_value_when_it_grows() {
+        let shape = LayerShape {
+            kv_heads: 2,
+            head_dim: 4,
+            window: None,
+        };
+        let mut c = KvCache::with_shapes(&[shape], 10_000, KvPrecision::F32);
+        for _ in 0..25 {
+            fill(&mut c, 13);
+        }
+        assert!(c.slots(0) >= 325 && c.slots(0).is_multiple_of(KEY_TILE));
+        for p in 0..325 {
+            for h in 0..2 {
+                let want = [p as f32, h as f32, 0.0, 1.0];
+                assert_eq!(key(&c, h, p), want, "key {p} of head {h}");
+                let mut v = [0f32; 4];
+                unsafe { c.read(0, h, p, true, &mut v) };
+                assert_eq!(v, want, "value {p} of head {h}");
+            }
         }
     }
 
