@@ -10,10 +10,12 @@
 //! it does not depend on the vector width, on which queries it is computed with, or on how a
 //! prompt is split into passes (tested).
 //!
-//! Weighted values convert f16 in registers (converting each row into a scratch row first and
-//! reading it again doubled the traffic of a decode step at a long context). Every variant
-//! does one fused multiply-add per element and converting f16 to f32 is exact, so the f16 and
-//! f32 paths and the SIMD and scalar code give bit-identical results (tested).
+//! Weighted values: a query alone converts f16 rows in registers; several queries that weigh
+//! the same tile of rows (the query heads of one KV head, the rows of a prefill block) share
+//! one conversion of the tile and one load of each row ([`weighted_rows_many`]). Every
+//! variant does one fused multiply-add per element in order of the row, and converting f16
+//! to f32 is exact, so the f16 and f32 paths, the AVX2, AVX-512 and scalar code and any
+//! grouping of queries give bit-identical results (tested).
 
 use crate::engine::kv_cache::KEY_TILE;
 use half::f16;
@@ -57,28 +59,55 @@ fn tile_scores_scalar<const Q: usize>(
 /// sum in f64 over eight lanes (element `i` into lane `i % 8`, the lanes combined pairwise),
 /// so that it vectorizes and gives the same bits at any vector width.
 pub fn softmax_in_place(row: &mut [f32]) {
-    let mut lanes = [f32::NEG_INFINITY; 8];
-    let mut chunks = row.chunks_exact(8);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::engine::quant::Isa;
+        if Isa::detect() >= Isa::Avx512 {
+            // SAFETY: the CPU has AVX-512 F.
+            unsafe { softmax_avx512(row) };
+            return;
+        }
+    }
+    softmax_body(row)
+}
+
+/// [`softmax_body`] compiled for AVX-512: the same operations in the same order on wider
+/// registers, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn softmax_avx512(row: &mut [f32]) {
+    softmax_body(row)
+}
+
+#[inline(always)]
+fn softmax_body(row: &mut [f32]) {
+    // The maximum over 16 lanes (it does not depend on the order; NaN never wins, as with
+    // `f32::max`), the exponentials element by element, then the sum.
+    let keep = |m: f32, v: f32| if v > m { v } else { m };
+    let mut lanes = [f32::NEG_INFINITY; 16];
+    let mut chunks = row.chunks_exact(16);
     for c in &mut chunks {
         for (m, &v) in lanes.iter_mut().zip(c) {
-            *m = m.max(v);
+            *m = keep(*m, v);
         }
     }
-    for (m, &v) in lanes.iter_mut().zip(chunks.remainder()) {
-        *m = m.max(v);
-    }
-    let max = lanes.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-    let mut sums = [0f64; 8];
-    let mut chunks = row.chunks_exact_mut(8);
-    for c in &mut chunks {
-        for (s, v) in sums.iter_mut().zip(c.iter_mut()) {
-            *v = exp(*v - max);
-            *s += *v as f64;
-        }
-    }
-    for (s, v) in sums.iter_mut().zip(chunks.into_remainder().iter_mut()) {
+    let rest = chunks
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &v| keep(m, v));
+    let max = lanes.iter().fold(rest, |m, &v| keep(m, v));
+    for v in row.iter_mut() {
         *v = exp(*v - max);
-        *s += *v as f64;
+    }
+    let mut sums = [0f64; 8];
+    let mut chunks = row.chunks_exact(8);
+    for c in &mut chunks {
+        for (s, &v) in sums.iter_mut().zip(c) {
+            *s += v as f64;
+        }
+    }
+    for (s, &v) in sums.iter_mut().zip(chunks.remainder()) {
+        *s += v as f64;
     }
     let sum =
         ((sums[0] + sums[4]) + (sums[2] + sums[6])) + ((sums[1] + sums[5]) + (sums[3] + sums[7]));
@@ -89,7 +118,7 @@ pub fn softmax_in_place(row: &mut [f32]) {
 /// `e^x` for `x ≤ 88`, within 2 ulp (Cephes' `expf`: `x = n·ln 2 + r`, a degree-7 polynomial
 /// in `r`, scaled by `2^n`), 0 below -87.3. Our own rather than libm's so that it
 /// vectorizes and gives the same bits on every machine and C library.
-#[inline]
+#[inline(always)]
 pub fn exp(x: f32) -> f32 {
     const LOG2_E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
@@ -107,7 +136,10 @@ pub fn exp(x: f32) -> f32 {
     p = p.mul_add(r, 1.666_666_5e-1);
     p = p.mul_add(r, 0.5);
     let e = p.mul_add(r * r, r) + 1.0;
-    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    // `n as i32` by the float's bits (n + 1.5·2^23 holds n in its low bits): a cast that
+    // vectorizes without the saturation checks `as` adds, exact for the |n| ≤ 127 reached.
+    let ni = (n + 12_582_912.0).to_bits() as i32 - 0x4B40_0000;
+    let scale = f32::from_bits(((ni + 127) as u32) << 23);
     let y = e * scale;
     if x < LOW {
         0.0
@@ -167,6 +199,172 @@ fn add_scaled_f16_scalar(out: &mut [f32], p: f32, v: &[f16]) {
     }
 }
 
+/// [`weighted_rows`] for `Q` queries over the same f32 rows (each query with its own
+/// probabilities, all of one length): each row is loaded once for all of them. The same bits
+/// as [`weighted_rows`] per query, with AVX-512 where the CPU has it.
+pub fn weighted_rows_many<const Q: usize>(
+    outs: &mut [&mut [f32]; Q],
+    probs: &[&[f32]; Q],
+    rows: &[f32],
+) {
+    let d = outs.first().map_or(0, |o| o.len());
+    let n = probs.first().map_or(0, |p| p.len());
+    assert!(outs.iter().all(|o| o.len() == d) && probs.iter().all(|p| p.len() == n));
+    assert!(rows.len() >= n * d);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::engine::quant::Isa;
+        if Isa::detect() >= Isa::Avx512 {
+            // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
+            unsafe { x86_512::weighted_rows_many(outs, probs, rows) };
+            return;
+        }
+    }
+    #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+    {
+        // SAFETY: the feature is enabled at compile time; the lengths were checked above.
+        unsafe { x86::weighted_rows_many(outs, probs, rows) }
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
+    {
+        for (out, p) in outs.iter_mut().zip(probs) {
+            weighted_rows(out, p, rows);
+        }
+    }
+}
+
+/// `dst = src` as f32 (exact), 16 or 8 values per instruction.
+pub fn f16_to_f32(src: &[f16], dst: &mut [f32]) {
+    assert_eq!(src.len(), dst.len());
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::engine::quant::Isa;
+        if Isa::detect() >= Isa::Avx512 {
+            // SAFETY: the CPU has AVX-512 F; the lengths are equal.
+            unsafe { x86_512::f16_to_f32(src, dst) };
+            return;
+        }
+    }
+    #[cfg(all(target_arch = "x86_64", target_feature = "f16c"))]
+    {
+        // SAFETY: the feature is enabled at compile time; the lengths are equal.
+        unsafe { x86::f16_to_f32(src, dst) }
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "f16c")))]
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = s.to_f32();
+    }
+}
+
+/// The columns `from..d` of [`weighted_rows_many`] one element at a time, after the SIMD
+/// slabs: `n` rows of `d` values at `rows`.
+///
+/// Safety: every `outs[q]` holds `d` values, every `probs[q]` `n`, `rows` `n · d`.
+#[allow(dead_code)] // only the SIMD paths have a tail
+unsafe fn weighted_tail<const Q: usize>(
+    outs: &[*mut f32; Q],
+    probs: &[*const f32; Q],
+    rows: *const f32,
+    (n, d): (usize, usize),
+    from: usize,
+) {
+    for i in from..d {
+        for q in 0..Q {
+            let mut o = *outs[q].add(i);
+            for k in 0..n {
+                o = (*probs[q].add(k)).mul_add(*rows.add(k * d + i), o);
+            }
+            *outs[q].add(i) = o;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86_512 {
+    use std::arch::x86_64::*;
+
+    /// Safety: the CPU has AVX-512 F; `src` and `dst` have the same length.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn f16_to_f32(src: &[super::f16], dst: &mut [f32]) {
+        let n = src.len();
+        let (s, d) = (src.as_ptr(), dst.as_mut_ptr());
+        let mut i = 0;
+        while i + 16 <= n {
+            let h = _mm256_loadu_si256(s.add(i) as *const __m256i);
+            _mm512_storeu_ps(d.add(i), _mm512_cvtph_ps(h));
+            i += 16;
+        }
+        for j in i..n {
+            *d.add(j) = (*s.add(j)).to_f32();
+        }
+    }
+
+    /// Slabs of 64 outputs per query (four registers each, sixteen for four queries) held
+    /// across the rows, then slabs of 16, then single elements.
+    ///
+    /// Safety: the CPU has AVX-512 F; every output has `d` values, every probability slice
+    /// `n`, `rows` at least `n · d` values.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn weighted_rows_many<const Q: usize>(
+        outs: &mut [&mut [f32]; Q],
+        probs: &[&[f32]; Q],
+        rows: &[f32],
+    ) {
+        let d = outs[0].len();
+        let n = probs[0].len();
+        let pr = rows.as_ptr();
+        let po: [*mut f32; Q] = std::array::from_fn(|q| outs[q].as_mut_ptr());
+        let pp: [*const f32; Q] = std::array::from_fn(|q| probs[q].as_ptr());
+        let mut at = 0;
+        while at + 64 <= d {
+            let mut acc = [[_mm512_setzero_ps(); 4]; Q];
+            for q in 0..Q {
+                for (j, a) in acc[q].iter_mut().enumerate() {
+                    *a = _mm512_loadu_ps(po[q].add(at + 16 * j));
+                }
+            }
+            for k in 0..n {
+                let row = pr.add(k * d + at);
+                let v = [
+                    _mm512_loadu_ps(row),
+                    _mm512_loadu_ps(row.add(16)),
+                    _mm512_loadu_ps(row.add(32)),
+                    _mm512_loadu_ps(row.add(48)),
+                ];
+                for q in 0..Q {
+                    let p = _mm512_set1_ps(*pp[q].add(k));
+                    for j in 0..4 {
+                        acc[q][j] = _mm512_fmadd_ps(p, v[j], acc[q][j]);
+                    }
+                }
+            }
+            for q in 0..Q {
+                for (j, a) in acc[q].iter().enumerate() {
+                    _mm512_storeu_ps(po[q].add(at + 16 * j), *a);
+                }
+            }
+            at += 64;
+        }
+        while at + 16 <= d {
+            let mut acc = [_mm512_setzero_ps(); Q];
+            for q in 0..Q {
+                acc[q] = _mm512_loadu_ps(po[q].add(at));
+            }
+            for k in 0..n {
+                let v = _mm512_loadu_ps(pr.add(k * d + at));
+                for q in 0..Q {
+                    acc[q] = _mm512_fmadd_ps(_mm512_set1_ps(*pp[q].add(k)), v, acc[q]);
+                }
+            }
+            for q in 0..Q {
+                _mm512_storeu_ps(po[q].add(at), acc[q]);
+            }
+            at += 16;
+        }
+        super::weighted_tail(&po, &pp, pr, (n, d), at);
+    }
+}
+
 #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
 mod x86 {
     use super::{f16, KEY_TILE};
@@ -179,6 +377,21 @@ mod x86 {
     #[inline]
     unsafe fn load8(p: *const f16) -> __m256 {
         _mm256_cvtph_ps(_mm_loadu_si128(p as *const __m128i))
+    }
+
+    /// Safety: `src` and `dst` have the same length.
+    #[cfg(target_feature = "f16c")]
+    pub unsafe fn f16_to_f32(src: &[f16], dst: &mut [f32]) {
+        let n = src.len();
+        let d = dst.as_mut_ptr();
+        let mut i = 0;
+        while i + 8 <= n {
+            _mm256_storeu_ps(d.add(i), load8(src.as_ptr().add(i)));
+            i += 8;
+        }
+        for (j, h) in src.iter().enumerate().skip(i) {
+            *d.add(j) = h.to_f32();
+        }
     }
 
     /// Safety: every query has the same length `n` and `tile` holds `n * KEY_TILE` values.
@@ -246,6 +459,62 @@ mod x86 {
             }
             out[i] = o;
         }
+    }
+
+    /// Slabs of 16 outputs per query (two registers each, eight for four queries) held across
+    /// the rows, then slabs of 8, then single elements.
+    ///
+    /// Safety: every output has `d` values, every probability slice `n`, `rows` at least
+    /// `n · d` values.
+    pub unsafe fn weighted_rows_many<const Q: usize>(
+        outs: &mut [&mut [f32]; Q],
+        probs: &[&[f32]; Q],
+        rows: &[f32],
+    ) {
+        let d = outs[0].len();
+        let n = probs[0].len();
+        let pr = rows.as_ptr();
+        let po: [*mut f32; Q] = std::array::from_fn(|q| outs[q].as_mut_ptr());
+        let pp: [*const f32; Q] = std::array::from_fn(|q| probs[q].as_ptr());
+        let mut at = 0;
+        while at + 16 <= d {
+            let mut acc = [[_mm256_setzero_ps(); 2]; Q];
+            for q in 0..Q {
+                acc[q][0] = _mm256_loadu_ps(po[q].add(at));
+                acc[q][1] = _mm256_loadu_ps(po[q].add(at + 8));
+            }
+            for k in 0..n {
+                let row = pr.add(k * d + at);
+                let (v0, v1) = (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)));
+                for q in 0..Q {
+                    let p = _mm256_set1_ps(*pp[q].add(k));
+                    acc[q][0] = _mm256_fmadd_ps(p, v0, acc[q][0]);
+                    acc[q][1] = _mm256_fmadd_ps(p, v1, acc[q][1]);
+                }
+            }
+            for q in 0..Q {
+                _mm256_storeu_ps(po[q].add(at), acc[q][0]);
+                _mm256_storeu_ps(po[q].add(at + 8), acc[q][1]);
+            }
+            at += 16;
+        }
+        while at + 8 <= d {
+            let mut acc = [_mm256_setzero_ps(); Q];
+            for q in 0..Q {
+                acc[q] = _mm256_loadu_ps(po[q].add(at));
+            }
+            for k in 0..n {
+                let v = _mm256_loadu_ps(pr.add(k * d + at));
+                for q in 0..Q {
+                    acc[q] = _mm256_fmadd_ps(_mm256_set1_ps(*pp[q].add(k)), v, acc[q]);
+                }
+            }
+            for q in 0..Q {
+                _mm256_storeu_ps(po[q].add(at), acc[q]);
+            }
+            at += 8;
+        }
+        super::weighted_tail(&po, &pp, pr, (n, d), at);
     }
 }
 
@@ -360,6 +629,91 @@ mod tests {
                         .map(|&v| ((v - max) as f64).exp())
                         .sum::<f64>();
                 assert!((*p as f64 - want).abs() < 1e-6 * want.max(1e-3), "n {n}");
+            }
+        }
+    }
+
+    /// The AVX-512 build of softmax gives the bits of the AVX2 one, and the exponential's
+    /// bit-trick cast equals `as i32`, NaN and infinities included.
+    #[test]
+    fn softmax_is_the_same_on_every_path() {
+        for n in [1, 5, 16, 17, 100, 1503] {
+            let mut row = values(n, n as u32 + 7);
+            if n > 3 {
+                row[2] = f32::NEG_INFINITY;
+            }
+            let mut a = row.clone();
+            let mut b = row.clone();
+            softmax_in_place(&mut a);
+            softmax_body(&mut b);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "n {n}");
+        }
+        let mut x = -87.4f32;
+        while x <= 88.0 {
+            let n = (x * std::f32::consts::LOG2_E).round_ties_even();
+            let ni = (n + 12_582_912.0).to_bits() as i32 - 0x4B40_0000;
+            assert_eq!(ni, n as i32, "x {x}");
+            x += 0.01;
+        }
+    }
+
+    /// Several queries weighing the same rows get the bits of one [`weighted_rows`] each, on
+    /// every instruction set this CPU has.
+    #[test]
+    fn weighted_rows_many_equal_weighted_rows_per_query() {
+        fn check<const Q: usize>(d: usize, n: usize) {
+            let rows = values(n * d, 17 + d as u32);
+            let probs: Vec<Vec<f32>> = (0..Q)
+                .map(|q| values(n, 30 + q as u32).iter().map(|v| v.abs()).collect())
+                .collect();
+            let starts: Vec<Vec<f32>> = (0..Q).map(|q| values(d, 50 + q as u32)).collect();
+            let mut want = starts.clone();
+            for (w, p) in want.iter_mut().zip(&probs) {
+                weighted_rows(w, p, &rows);
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            type Kernel<'a, const Q: usize> = &'a dyn Fn(&mut [&mut [f32]; Q], &[&[f32]; Q]);
+            let run = |f: Kernel<'_, Q>| {
+                let mut got = starts.clone();
+                let mut it = got.iter_mut();
+                let mut outs: [&mut [f32]; Q] =
+                    std::array::from_fn(|_| it.next().unwrap().as_mut_slice());
+                let ps: [&[f32]; Q] = std::array::from_fn(|q| probs[q].as_slice());
+                f(&mut outs, &ps);
+                for (g, w) in got.iter().zip(&want) {
+                    assert_eq!(bits(g), bits(w), "Q {Q}, d {d}, n {n}");
+                }
+            };
+            run(&|o, p| weighted_rows_many(o, p, &rows));
+            #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+            run(&|o, p| unsafe { x86::weighted_rows_many(o, p, &rows) });
+            #[cfg(target_arch = "x86_64")]
+            if crate::engine::quant::Isa::detect() >= crate::engine::quant::Isa::Avx512 {
+                run(&|o, p| unsafe { x86_512::weighted_rows_many(o, p, &rows) });
+            }
+        }
+        for d in [1, 8, 16, 24, 64, 80, 128, 256] {
+            for n in [0, 1, 7, 16] {
+                check::<1>(d, n);
+                check::<2>(d, n);
+                check::<3>(d, n);
+                check::<4>(d, n);
+            }
+        }
+    }
+
+    #[test]
+    fn f16_to_f32_is_exact_at_every_length() {
+        for n in [0, 1, 7, 8, 15, 16, 17, 33, 1024] {
+            let src: Vec<f16> = values(n, n as u32 + 1)
+                .iter()
+                .map(|&v| f16::from_f32(v))
+                .collect();
+            let mut dst = vec![f32::NAN; n];
+            f16_to_f32(&src, &mut dst);
+            for (d, s) in dst.iter().zip(&src) {
+                assert_eq!(d.to_bits(), s.to_f32().to_bits(), "n {n}");
             }
         }
     }

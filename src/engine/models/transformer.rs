@@ -367,10 +367,11 @@ impl Scratch {
     }
 }
 
-/// Per-member scratch: a hidden row; then for attention a tile of keys as f32 and the scores
-/// over the keys of every query of a task (`group` heads × a block of rows).
+/// Per-member scratch: a hidden row; then for attention a tile of keys and one of values as
+/// f32 and the scores over the keys of every query of a task (`group` heads × a block of
+/// rows).
 fn member_scratch_len(hidden: usize, hd: usize, group: usize, max_kv: usize) -> usize {
-    hidden + KEY_TILE * hd + group * QUERY_BLOCK * max_kv
+    hidden + 2 * KEY_TILE * hd + group * QUERY_BLOCK * max_kv
 }
 
 /// `out = x / rms(x) · w`, as ggml (`rms_norm` then `mul`): squares summed in f64.
@@ -702,9 +703,9 @@ impl Pass<'_> {
     ///
     /// A task is one block of a sequence's query rows against one KV head, for all the query
     /// heads that share it, so that each tile of keys is converted once for all of them and
-    /// scored four queries at a time ([`head_ops::tile_scores`]). When that leaves too few
-    /// tasks to keep every member busy (one sequence decoding), a task takes one query head
-    /// instead. Either way each score and each output is computed by the same operations in
+    /// scored four queries at a time ([`head_ops::tile_scores`]). When that leaves fewer tasks
+    /// than members (one sequence decoding on a model with one KV head), a task takes one
+    /// query head instead. Either way each score and each output is computed by the same operations in
     /// the same order, so the split does not change any result.
     fn attention(&self, me: &Member<'_>, li: usize, layer: &Layer) {
         let model = self.model;
@@ -719,7 +720,9 @@ impl Pass<'_> {
         let window = layer.sliding_window;
         let blocks_of = |plan: &SeqPlan| plan.n.div_ceil(QUERY_BLOCK);
         let blocks: usize = s.seqs.iter().map(blocks_of).sum();
-        let per_task = if blocks * kv_heads >= 4 * me.threads() {
+        // A KV head's tiles read once for all its query heads beat finer tasks as soon as every
+        // member has one (measured: decode at a 1k context, 1 thread, 1.18x; 2 threads, even).
+        let per_task = if blocks * kv_heads >= me.threads() {
             group
         } else {
             1
@@ -748,10 +751,11 @@ impl Pass<'_> {
                 let lo_of = |pos: usize| window.map_or(0, |w| (pos + 1).saturating_sub(w));
                 let (lo, hi) = (lo_of(first_pos), last_pos);
                 let span = hi + 1 - lo;
-                // Scratch after the hidden row: a key tile, the scores.
+                // Scratch after the hidden row: a key tile, a value tile, the scores.
                 let base = info.hidden;
                 let tile_buf = mine.slice_mut(base..base + KEY_TILE * hd);
-                let at = base + KEY_TILE * hd;
+                let value_buf = mine.slice_mut(base + KEY_TILE * hd..base + 2 * KEY_TILE * hd);
+                let at = base + 2 * KEY_TILE * hd;
                 // The task's queries: (head h0 + i / nq, row i % nq) for i in 0..n_queries.
                 let n_queries = per_task * nq;
                 let scores = mine.slice_mut(at..at + n_queries * span);
@@ -765,8 +769,7 @@ impl Pass<'_> {
                 while first <= hi {
                     let tile: &[f32] = match cache.key_tile(li, kvh, first) {
                         KvRow::F16(t) => {
-                            use half::slice::HalfFloatSliceExt;
-                            t.convert_to_f32_slice(tile_buf);
+                            head_ops::f16_to_f32(t, tile_buf);
                             tile_buf
                         }
                         KvRow::F32(t) => t,
@@ -775,20 +778,35 @@ impl Pass<'_> {
                     let mut i = 0;
                     while i < n_queries {
                         let mut out = [[0f32; KEY_TILE]; 4];
-                        let n = if n_queries - i >= 4 {
-                            let qs = [query(i), query(i + 1), query(i + 2), query(i + 3)];
-                            head_ops::tile_scores(&qs, tile, &mut out);
-                            4
-                        } else {
-                            let mut one = [[0f32; KEY_TILE]; 1];
-                            head_ops::tile_scores(&[query(i)], tile, &mut one);
-                            out[0] = one[0];
-                            1
-                        };
+                        let n = (n_queries - i).min(4);
+                        match n {
+                            4 => {
+                                let qs = [query(i), query(i + 1), query(i + 2), query(i + 3)];
+                                head_ops::tile_scores(&qs, tile, &mut out);
+                            }
+                            3 => {
+                                let qs = [query(i), query(i + 1), query(i + 2)];
+                                let mut three = [[0f32; KEY_TILE]; 3];
+                                head_ops::tile_scores(&qs, tile, &mut three);
+                                out[..3].copy_from_slice(&three);
+                            }
+                            2 => {
+                                let mut two = [[0f32; KEY_TILE]; 2];
+                                head_ops::tile_scores(&[query(i), query(i + 1)], tile, &mut two);
+                                out[..2].copy_from_slice(&two);
+                            }
+                            _ => {
+                                let mut one = [[0f32; KEY_TILE]; 1];
+                                head_ops::tile_scores(&[query(i)], tile, &mut one);
+                                out[0] = one[0];
+                            }
+                        }
+                        let (from, to) = (keys.start - first, keys.end - first);
                         for (j, row) in out[..n].iter().enumerate() {
-                            let dst = &mut scores[(i + j) * span..(i + j + 1) * span];
-                            for kp in keys.clone() {
-                                dst[kp - lo] = row[kp - first] * scale;
+                            let dst = &mut scores[(i + j) * span + (keys.start - lo)
+                                ..(i + j) * span + (keys.end - lo)];
+                            for (d, &v) in dst.iter_mut().zip(&row[from..to]) {
+                                *d = v * scale;
                             }
                         }
                         i += n;
@@ -806,22 +824,76 @@ impl Pass<'_> {
                         .fill(0.0);
                 }
                 // Weighted values, a tile of positions at a time (a tile never wraps around
-                // a ring), each query's output held in registers across the tile.
+                // a ring), each query's output held in registers across the tile. A tile
+                // read by several queries is converted to f32 once, and up to four queries
+                // that weigh the same rows (the heads of a row; the rows of a block off the
+                // diagonal) take each row from one load.
+                let range_of = |first: usize, i: usize| {
+                    let pos = first_pos + i % nq;
+                    (first.max(lo_of(pos)), (first + KEY_TILE).min(pos + 1))
+                };
+                let out_of = |i: usize| {
+                    let (h, r) = (h0 + i / nq, row_of(i));
+                    s.attn.slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd)
+                };
+                let probs_of = |i: usize, (a, b): (usize, usize)| {
+                    &scores[i * span + (a - lo)..i * span + (b - lo)]
+                };
                 let mut first = lo / KEY_TILE * KEY_TILE;
                 while first <= hi {
-                    for i in 0..n_queries {
-                        let pos = first_pos + i % nq;
-                        let (a, b) = (first.max(lo_of(pos)), (first + KEY_TILE).min(pos + 1));
+                    let (tile_lo, tile_hi) = (first.max(lo), (first + KEY_TILE).min(hi + 1));
+                    let rows = cache.value_rows(li, kvh, tile_lo, tile_hi - tile_lo);
+                    let shared: Option<&[f32]> = match rows {
+                        _ if n_queries == 1 => None,
+                        KvRow::F16(v) => {
+                            let buf = &mut value_buf[..v.len()];
+                            head_ops::f16_to_f32(v, buf);
+                            Some(buf)
+                        }
+                        KvRow::F32(v) => Some(v),
+                    };
+                    let mut i = 0;
+                    while i < n_queries {
+                        let range = range_of(first, i);
+                        let (a, b) = range;
                         if a >= b {
+                            i += 1;
                             continue;
                         }
-                        let probs = &scores[i * span + (a - lo)..i * span + (b - lo)];
-                        let (h, r) = (h0 + i / nq, row_of(i));
-                        let out = s.attn.slice_mut(r * q_w + h * hd..r * q_w + (h + 1) * hd);
-                        match cache.value_rows(li, kvh, a, b - a) {
-                            KvRow::F16(v) => head_ops::weighted_rows_f16(out, probs, v),
-                            KvRow::F32(v) => head_ops::weighted_rows(out, probs, v),
+                        let Some(tile_rows) = shared else {
+                            let (out, probs) = (out_of(i), probs_of(i, range));
+                            match cache.value_rows(li, kvh, a, b - a) {
+                                KvRow::F16(v) => head_ops::weighted_rows_f16(out, probs, v),
+                                KvRow::F32(v) => head_ops::weighted_rows(out, probs, v),
+                            }
+                            i += 1;
+                            continue;
+                        };
+                        let mut n = 1;
+                        while n < 4 && i + n < n_queries && range_of(first, i + n) == range {
+                            n += 1;
                         }
+                        let v = &tile_rows[(a - tile_lo) * hd..(b - tile_lo) * hd];
+                        let p = |j: usize| probs_of(i + j, range);
+                        match n {
+                            4 => head_ops::weighted_rows_many(
+                                &mut [out_of(i), out_of(i + 1), out_of(i + 2), out_of(i + 3)],
+                                &[p(0), p(1), p(2), p(3)],
+                                v,
+                            ),
+                            3 => head_ops::weighted_rows_many(
+                                &mut [out_of(i), out_of(i + 1), out_of(i + 2)],
+                                &[p(0), p(1), p(2)],
+                                v,
+                            ),
+                            2 => head_ops::weighted_rows_many(
+                                &mut [out_of(i), out_of(i + 1)],
+                                &[p(0), p(1)],
+                                v,
+                            ),
+                            _ => head_ops::weighted_rows_many(&mut [out_of(i)], &[p(0)], v),
+                        }
+                        i += n;
                     }
                     first += KEY_TILE;
                 }

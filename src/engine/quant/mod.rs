@@ -625,7 +625,7 @@ impl Activations {
             for b in 0..nb {
                 let xs = &x[b * 32..(b + 1) * 32];
                 // ggml's quantize_row_q8_1: d = amax / 127 (stored as f16), q = round(x / d).
-                let amax = xs.iter().fold(0f32, |m, v| m.max(v.abs()));
+                let amax = abs_max(xs);
                 let dv = amax / 127.0;
                 let id = if dv != 0.0 { 1.0 / dv } else { 0.0 };
                 let mut total = 0i32;
@@ -652,13 +652,9 @@ impl Activations {
             for b in 0..nb {
                 let xs = &x[b * 256..(b + 1) * 256];
                 // ggml's quantize_row_q8_K: the value of largest magnitude maps to -127.
-                let (mut amax, mut max) = (0f32, 0f32);
-                for &v in xs {
-                    if v.abs() > amax {
-                        amax = v.abs();
-                        max = v;
-                    }
-                }
+                // The first value of the largest magnitude (its sign sets the scale's).
+                let amax = abs_max(xs);
+                let max = xs.iter().copied().find(|v| v.abs() == amax).unwrap_or(0.0);
                 let qs = &mut q[b * 256..(b + 1) * 256];
                 if amax == 0.0 {
                     d[b] = 0.0;
@@ -679,6 +675,26 @@ impl Activations {
             }
         }
     }
+}
+
+/// The largest magnitude in `xs` (0 if none), NaN ignored: as a fold of `f32::max` from 0,
+/// but over eight lanes so that it vectorizes (a maximum does not depend on the order).
+fn abs_max(xs: &[f32]) -> f32 {
+    // `if a > m` rather than `max`: the same result (NaN never wins, `m` is never NaN) in one
+    // vector instruction.
+    let keep = |m: f32, a: f32| if a > m { a } else { m };
+    let mut lanes = [0f32; 8];
+    let mut chunks = xs.chunks_exact(8);
+    for c in &mut chunks {
+        for (m, &v) in lanes.iter_mut().zip(c) {
+            *m = keep(*m, v.abs());
+        }
+    }
+    let rest = chunks
+        .remainder()
+        .iter()
+        .fold(0f32, |m, v| keep(m, v.abs()));
+    lanes.iter().fold(rest, |m, &a| keep(m, a))
 }
 
 #[cfg(test)]

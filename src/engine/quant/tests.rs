@@ -207,3 +207,43 @@ fn bad_shapes_are_errors() {
         Err(MatrixError::Bias { .. })
     ));
 }
+
+/// The lane-parallel largest magnitude is the fold of `f32::max` from 0, NaN and signed
+/// zeros included, at every length (chunks and remainders).
+#[test]
+fn abs_max_is_the_fold_of_max() {
+    let specials = [0.0, -0.0, f32::NAN, f32::INFINITY, -3.5, 3.5, 1e-30];
+    for n in [0, 1, 7, 8, 9, 32, 33, 256] {
+        for seed in 0..8 {
+            let mut x = values(n, seed);
+            for (i, v) in x.iter_mut().enumerate() {
+                if (i * 7 + seed) % 5 == 0 {
+                    *v = specials[(i + seed) % specials.len()];
+                }
+            }
+            let want = x.iter().fold(0f32, |m, v| m.max(v.abs()));
+            assert_eq!(abs_max(&x).to_bits(), want.to_bits(), "n {n}, seed {seed}");
+        }
+    }
+}
+
+/// Where two values of a Q8_K block have the largest magnitude with opposite signs, the
+/// first one sets the scale's sign, as in ggml.
+#[test]
+fn q8k_takes_the_sign_of_the_first_largest_magnitude() {
+    for first in [3.0f32, -3.0] {
+        let mut x: Vec<f32> = values(256, 9).iter().map(|v| v.clamp(-1.0, 1.0)).collect();
+        x[10] = first;
+        x[200] = -first;
+        let mut a = Activations::default();
+        a.set(&x, 1, 256, &[ActKind::Q8K]).unwrap();
+        let t = Tensor::from_vec(x.clone(), (1, 256), &Device::Cpu).unwrap();
+        let q = QTensor::quantize(&t, GgmlDType::Q8K).unwrap();
+        let bytes = q.data().unwrap();
+        let d = f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+        unsafe {
+            assert_eq!(a.k8_d.slice(0..1)[0], d, "first {first}");
+            assert_eq!(a.k8.slice(10..11)[0], -127, "first {first}");
+        }
+    }
+}
