@@ -42,6 +42,7 @@ pub struct LayerShape {
 pub(crate) const KEY_TILE: usize = 16;
 
 /// One head's value at one position, or its keys of one tile, in the cache's precision.
+#[derive(Clone, Copy)]
 pub(crate) enum KvRow<'a> {
     F16(&'a [f16]),
     F32(&'a [f32]),

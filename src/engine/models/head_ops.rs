@@ -17,7 +17,7 @@
 //! to f32 is exact, so the f16 and f32 paths, the AVX2, AVX-512 and scalar code and any
 //! grouping of queries give bit-identical results (tested).
 
-use crate::engine::kv_cache::KEY_TILE;
+use crate::engine::kv_cache::{KvRow, KEY_TILE};
 use half::f16;
 
 /// `out[q][j] = Σ_d qs[q][d] · tile[d · KEY_TILE + j]`, in order of `d`, one fused
@@ -27,6 +27,12 @@ use half::f16;
 pub fn tile_scores<const Q: usize>(qs: &[&[f32]; Q], tile: &[f32], out: &mut [[f32; KEY_TILE]; Q]) {
     let dims = qs.first().map_or(0, |q| q.len());
     assert!(qs.iter().all(|q| q.len() == dims) && tile.len() >= dims * KEY_TILE);
+    #[cfg(target_arch = "x86_64")]
+    if reads_f16() {
+        // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
+        unsafe { x86_512::tile_scores::<f32, Q>(qs, tile, out) };
+        return;
+    }
     #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
     {
         // SAFETY: the feature is enabled at compile time; the lengths were checked above.
@@ -35,6 +41,72 @@ pub fn tile_scores<const Q: usize>(qs: &[&[f32]; Q], tile: &[f32], out: &mut [[f
     #[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
     {
         tile_scores_scalar(qs, tile, out)
+    }
+}
+
+/// Whether the kernels read f16 cache tiles as they are (AVX-512: converted in registers as
+/// loaded) rather than from an f32 copy the caller makes once per tile ([`f16_to_f32`]).
+pub fn reads_f16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::engine::quant::Isa;
+        Isa::detect() >= Isa::Avx512
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`tile_scores`] of a tile as the cache holds it. An f16 tile where [`reads_f16`] is false
+/// is converted here, once per call: callers scoring several groups of queries convert it
+/// once themselves.
+pub fn tile_scores_of<const Q: usize>(
+    qs: &[&[f32]; Q],
+    tile: KvRow<'_>,
+    out: &mut [[f32; KEY_TILE]; Q],
+) {
+    match tile {
+        KvRow::F32(t) => tile_scores(qs, t, out),
+        KvRow::F16(t) => {
+            let dims = qs.first().map_or(0, |q| q.len());
+            assert!(qs.iter().all(|q| q.len() == dims) && t.len() >= dims * KEY_TILE);
+            #[cfg(target_arch = "x86_64")]
+            if reads_f16() {
+                // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
+                unsafe { x86_512::tile_scores::<f16, Q>(qs, t, out) };
+                return;
+            }
+            let mut f = vec![0f32; t.len()];
+            f16_to_f32(t, &mut f);
+            tile_scores(qs, &f, out)
+        }
+    }
+}
+
+/// [`weighted_rows_many`] of rows as the cache holds them (f16 rows converted in registers).
+pub fn weighted_rows_of<const Q: usize>(
+    outs: &mut [&mut [f32]; Q],
+    probs: &[&[f32]; Q],
+    rows: KvRow<'_>,
+) {
+    match rows {
+        KvRow::F32(r) => weighted_rows_many(outs, probs, r),
+        KvRow::F16(r) => {
+            let d = outs.first().map_or(0, |o| o.len());
+            let n = probs.first().map_or(0, |p| p.len());
+            assert!(outs.iter().all(|o| o.len() == d) && probs.iter().all(|p| p.len() == n));
+            assert!(r.len() >= n * d);
+            #[cfg(target_arch = "x86_64")]
+            if reads_f16() {
+                // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
+                unsafe { x86_512::weighted_rows_many::<f16, Q>(outs, probs, r) };
+                return;
+            }
+            for (out, p) in outs.iter_mut().zip(probs) {
+                weighted_rows_f16(out, p, r);
+            }
+        }
     }
 }
 
@@ -151,6 +223,7 @@ pub fn exp(x: f32) -> f32 {
 /// `out += Σ_k probs[k] · rows[k]` over `probs.len()` consecutive rows of `out.len()` values,
 /// in order of `k` with one fused multiply-add per element: the same bits as
 /// [`add_scaled`] once per row, with the output held in registers across the rows.
+#[allow(dead_code)] // the reference of the tests, and the fallback without FMA
 pub fn weighted_rows(out: &mut [f32], probs: &[f32], rows: &[f32]) {
     let d = out.len();
     assert!(rows.len() >= probs.len() * d);
@@ -186,6 +259,7 @@ pub fn weighted_rows_f16(out: &mut [f32], probs: &[f32], rows: &[f16]) {
 
 /// `out += p · v`, element by element (one fused multiply-add each).
 #[inline]
+#[allow(dead_code)] // see `weighted_rows`
 pub fn add_scaled(out: &mut [f32], p: f32, v: &[f32]) {
     for (o, &v) in out.iter_mut().zip(v) {
         *o = p.mul_add(v, *o);
@@ -216,7 +290,7 @@ pub fn weighted_rows_many<const Q: usize>(
         use crate::engine::quant::Isa;
         if Isa::detect() >= Isa::Avx512 {
             // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
-            unsafe { x86_512::weighted_rows_many(outs, probs, rows) };
+            unsafe { x86_512::weighted_rows_many::<f32, Q>(outs, probs, rows) };
             return;
         }
     }
@@ -261,10 +335,10 @@ pub fn f16_to_f32(src: &[f16], dst: &mut [f32]) {
 ///
 /// Safety: every `outs[q]` holds `d` values, every `probs[q]` `n`, `rows` `n · d`.
 #[allow(dead_code)] // only the SIMD paths have a tail
-unsafe fn weighted_tail<const Q: usize>(
+unsafe fn weighted_tail<T: Copy + Into<f32>, const Q: usize>(
     outs: &[*mut f32; Q],
     probs: &[*const f32; Q],
-    rows: *const f32,
+    rows: *const T,
     (n, d): (usize, usize),
     from: usize,
 ) {
@@ -272,7 +346,7 @@ unsafe fn weighted_tail<const Q: usize>(
         for q in 0..Q {
             let mut o = *outs[q].add(i);
             for k in 0..n {
-                o = (*probs[q].add(k)).mul_add(*rows.add(k * d + i), o);
+                o = (*probs[q].add(k)).mul_add((*rows.add(k * d + i)).into(), o);
             }
             *outs[q].add(i) = o;
         }
@@ -281,7 +355,55 @@ unsafe fn weighted_tail<const Q: usize>(
 
 #[cfg(target_arch = "x86_64")]
 mod x86_512 {
+    use super::{f16, KEY_TILE};
     use std::arch::x86_64::*;
+
+    /// An element of cache rows: f32, or f16 converted as it is loaded.
+    pub trait Elem: Copy + Into<f32> {
+        const HALF: bool;
+    }
+    impl Elem for f32 {
+        const HALF: bool = false;
+    }
+    impl Elem for f16 {
+        const HALF: bool = true;
+    }
+
+    /// Sixteen elements at `p` as f32 (exact).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn load16<T: Elem>(p: *const T) -> __m512 {
+        if T::HALF {
+            _mm512_cvtph_ps(_mm256_loadu_si256(p as *const __m256i))
+        } else {
+            _mm512_loadu_ps(p as *const f32)
+        }
+    }
+
+    /// The AVX2 kernel's scores with a tile row in one register, read as f32 or f16.
+    ///
+    /// Safety: the CPU has AVX-512 F; every query has the same length `n` and `tile` holds
+    /// `n * KEY_TILE` values.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn tile_scores<T: Elem, const Q: usize>(
+        qs: &[&[f32]; Q],
+        tile: &[T],
+        out: &mut [[f32; KEY_TILE]; Q],
+    ) {
+        const { assert!(KEY_TILE == 16, "one 16-lane register per tile row") };
+        let dims = qs.first().map_or(0, |q| q.len());
+        let mut acc = [_mm512_setzero_ps(); Q];
+        let t = tile.as_ptr();
+        for d in 0..dims {
+            let k = load16(t.add(d * KEY_TILE));
+            for q in 0..Q {
+                acc[q] = _mm512_fmadd_ps(_mm512_set1_ps(*qs[q].get_unchecked(d)), k, acc[q]);
+            }
+        }
+        for q in 0..Q {
+            _mm512_storeu_ps(out[q].as_mut_ptr(), acc[q]);
+        }
+    }
 
     /// Safety: the CPU has AVX-512 F; `src` and `dst` have the same length.
     #[target_feature(enable = "avx512f")]
@@ -305,10 +427,10 @@ mod x86_512 {
     /// Safety: the CPU has AVX-512 F; every output has `d` values, every probability slice
     /// `n`, `rows` at least `n · d` values.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn weighted_rows_many<const Q: usize>(
+    pub unsafe fn weighted_rows_many<T: Elem, const Q: usize>(
         outs: &mut [&mut [f32]; Q],
         probs: &[&[f32]; Q],
-        rows: &[f32],
+        rows: &[T],
     ) {
         let d = outs[0].len();
         let n = probs[0].len();
@@ -326,10 +448,10 @@ mod x86_512 {
             for k in 0..n {
                 let row = pr.add(k * d + at);
                 let v = [
-                    _mm512_loadu_ps(row),
-                    _mm512_loadu_ps(row.add(16)),
-                    _mm512_loadu_ps(row.add(32)),
-                    _mm512_loadu_ps(row.add(48)),
+                    load16(row),
+                    load16(row.add(16)),
+                    load16(row.add(32)),
+                    load16(row.add(48)),
                 ];
                 for q in 0..Q {
                     let p = _mm512_set1_ps(*pp[q].add(k));
@@ -351,7 +473,7 @@ mod x86_512 {
                 acc[q] = _mm512_loadu_ps(po[q].add(at));
             }
             for k in 0..n {
-                let v = _mm512_loadu_ps(pr.add(k * d + at));
+                let v = load16(pr.add(k * d + at));
                 for q in 0..Q {
                     acc[q] = _mm512_fmadd_ps(_mm512_set1_ps(*pp[q].add(k)), v, acc[q]);
                 }
@@ -714,6 +836,48 @@ mod tests {
             f16_to_f32(&src, &mut dst);
             for (d, s) in dst.iter().zip(&src) {
                 assert_eq!(d.to_bits(), s.to_f32().to_bits(), "n {n}");
+            }
+        }
+    }
+
+    /// Tiles and rows read as the cache holds them (f16 converted in registers, or from an
+    /// f32 copy) give the bits of the f32 kernels on the converted values.
+    #[test]
+    fn f16_tiles_and_rows_score_and_weigh_as_their_f32_copies() {
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for dims in [1, 16, 64, 80, 256] {
+            let t16: Vec<f16> = values(dims * KEY_TILE, dims as u32 + 2)
+                .iter()
+                .map(|&v| f16::from_f32(v))
+                .collect();
+            let t32: Vec<f32> = t16.iter().map(|v| v.to_f32()).collect();
+            let qs: Vec<Vec<f32>> = (0..3).map(|i| values(dims, 70 + i)).collect();
+            let three = [&qs[0][..], &qs[1][..], &qs[2][..]];
+            let (mut a, mut b) = ([[0f32; KEY_TILE]; 3], [[0f32; KEY_TILE]; 3]);
+            tile_scores_of(&three, KvRow::F16(&t16), &mut a);
+            tile_scores(&three, &t32, &mut b);
+            assert_eq!(a.concat(), b.concat(), "dims {dims}");
+            for n in [1, 5, 16] {
+                let rows16 = &t16[..n * dims];
+                let probs: Vec<Vec<f32>> = (0..3)
+                    .map(|q| values(n, 90 + q).iter().map(|v| v.abs()).collect())
+                    .collect();
+                let ps = [&probs[0][..], &probs[1][..], &probs[2][..]];
+                let starts: Vec<Vec<f32>> = (0..3).map(|q| values(dims, 110 + q)).collect();
+                let (mut x, mut y) = (starts.clone(), starts.clone());
+                {
+                    let [x0, x1, x2] = &mut x[..] else {
+                        unreachable!()
+                    };
+                    weighted_rows_of(&mut [x0, x1, x2], &ps, KvRow::F16(rows16));
+                    let [y0, y1, y2] = &mut y[..] else {
+                        unreachable!()
+                    };
+                    weighted_rows_many(&mut [y0, y1, y2], &ps, &t32[..n * dims]);
+                }
+                for (g, w) in x.iter().zip(&y) {
+                    assert_eq!(bits(g), bits(w), "dims {dims}, n {n}");
+                }
             }
         }
     }

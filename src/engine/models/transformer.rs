@@ -764,15 +764,17 @@ impl Pass<'_> {
                     let (h, r) = (h0 + i / nq, row_of(i));
                     s.qkv.slice(r * stride + h * hd..r * stride + (h + 1) * hd)
                 };
-                // Scores, a tile of keys at a time.
+                // Scores, a tile of keys at a time (f16 tiles converted once here unless the
+                // kernels read them as they are).
+                let direct = head_ops::reads_f16();
                 let mut first = lo / KEY_TILE * KEY_TILE;
                 while first <= hi {
-                    let tile: &[f32] = match cache.key_tile(li, kvh, first) {
-                        KvRow::F16(t) => {
+                    let tile = match cache.key_tile(li, kvh, first) {
+                        KvRow::F16(t) if !direct => {
                             head_ops::f16_to_f32(t, tile_buf);
-                            tile_buf
+                            KvRow::F32(tile_buf)
                         }
-                        KvRow::F32(t) => t,
+                        tile => tile,
                     };
                     let keys = first.max(lo)..(first + KEY_TILE).min(hi + 1);
                     let mut i = 0;
@@ -782,22 +784,23 @@ impl Pass<'_> {
                         match n {
                             4 => {
                                 let qs = [query(i), query(i + 1), query(i + 2), query(i + 3)];
-                                head_ops::tile_scores(&qs, tile, &mut out);
+                                head_ops::tile_scores_of(&qs, tile, &mut out);
                             }
                             3 => {
                                 let qs = [query(i), query(i + 1), query(i + 2)];
                                 let mut three = [[0f32; KEY_TILE]; 3];
-                                head_ops::tile_scores(&qs, tile, &mut three);
+                                head_ops::tile_scores_of(&qs, tile, &mut three);
                                 out[..3].copy_from_slice(&three);
                             }
                             2 => {
                                 let mut two = [[0f32; KEY_TILE]; 2];
-                                head_ops::tile_scores(&[query(i), query(i + 1)], tile, &mut two);
+                                let qs = [query(i), query(i + 1)];
+                                head_ops::tile_scores_of(&qs, tile, &mut two);
                                 out[..2].copy_from_slice(&two);
                             }
                             _ => {
                                 let mut one = [[0f32; KEY_TILE]; 1];
-                                head_ops::tile_scores(&[query(i)], tile, &mut one);
+                                head_ops::tile_scores_of(&[query(i)], tile, &mut one);
                                 out[0] = one[0];
                             }
                         }
@@ -842,56 +845,52 @@ impl Pass<'_> {
                 let mut first = lo / KEY_TILE * KEY_TILE;
                 while first <= hi {
                     let (tile_lo, tile_hi) = (first.max(lo), (first + KEY_TILE).min(hi + 1));
-                    let rows = cache.value_rows(li, kvh, tile_lo, tile_hi - tile_lo);
-                    let shared: Option<&[f32]> = match rows {
-                        _ if n_queries == 1 => None,
-                        KvRow::F16(v) => {
+                    // f16 rows several queries read are converted once unless the kernels
+                    // read them as they are.
+                    let tile = match cache.value_rows(li, kvh, tile_lo, tile_hi - tile_lo) {
+                        KvRow::F16(v) if !direct && n_queries > 1 => {
                             let buf = &mut value_buf[..v.len()];
                             head_ops::f16_to_f32(v, buf);
-                            Some(buf)
+                            KvRow::F32(buf)
                         }
-                        KvRow::F32(v) => Some(v),
+                        tile => tile,
+                    };
+                    let rows = |(a, b): (usize, usize)| {
+                        let (from, to) = ((a - tile_lo) * hd, (b - tile_lo) * hd);
+                        match tile {
+                            KvRow::F16(v) => KvRow::F16(&v[from..to]),
+                            KvRow::F32(v) => KvRow::F32(&v[from..to]),
+                        }
                     };
                     let mut i = 0;
                     while i < n_queries {
                         let range = range_of(first, i);
-                        let (a, b) = range;
-                        if a >= b {
+                        if range.0 >= range.1 {
                             i += 1;
                             continue;
                         }
-                        let Some(tile_rows) = shared else {
-                            let (out, probs) = (out_of(i), probs_of(i, range));
-                            match cache.value_rows(li, kvh, a, b - a) {
-                                KvRow::F16(v) => head_ops::weighted_rows_f16(out, probs, v),
-                                KvRow::F32(v) => head_ops::weighted_rows(out, probs, v),
-                            }
-                            i += 1;
-                            continue;
-                        };
                         let mut n = 1;
                         while n < 4 && i + n < n_queries && range_of(first, i + n) == range {
                             n += 1;
                         }
-                        let v = &tile_rows[(a - tile_lo) * hd..(b - tile_lo) * hd];
-                        let p = |j: usize| probs_of(i + j, range);
+                        let (v, p) = (rows(range), |j: usize| probs_of(i + j, range));
                         match n {
-                            4 => head_ops::weighted_rows_many(
+                            4 => head_ops::weighted_rows_of(
                                 &mut [out_of(i), out_of(i + 1), out_of(i + 2), out_of(i + 3)],
                                 &[p(0), p(1), p(2), p(3)],
                                 v,
                             ),
-                            3 => head_ops::weighted_rows_many(
+                            3 => head_ops::weighted_rows_of(
                                 &mut [out_of(i), out_of(i + 1), out_of(i + 2)],
                                 &[p(0), p(1), p(2)],
                                 v,
                             ),
-                            2 => head_ops::weighted_rows_many(
+                            2 => head_ops::weighted_rows_of(
                                 &mut [out_of(i), out_of(i + 1)],
                                 &[p(0), p(1)],
                                 v,
                             ),
-                            _ => head_ops::weighted_rows_many(&mut [out_of(i)], &[p(0)], v),
+                            _ => head_ops::weighted_rows_of(&mut [out_of(i)], &[p(0)], v),
                         }
                         i += n;
                     }
