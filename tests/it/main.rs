@@ -7,6 +7,7 @@ mod support;
 
 mod architecture;
 mod bench_cli;
+mod cross_cpu;
 mod data_build;
 mod data_files;
 mod data_floor;
