@@ -11,7 +11,7 @@ use super::scheduler::{JobEvent, JobHandle};
 use super::AppState;
 use crate::engine::embed::Embedder;
 use crate::engine::llm::GenerateRequest;
-use axum::body::Bytes;
+use axum::body::{Body, Bytes};
 use axum::extract::{FromRequest, Request, State};
 use axum::http::header::AUTHORIZATION;
 use axum::middleware::Next;
@@ -19,11 +19,13 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use base64::Engine as _;
+use futures_util::StreamExt;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 use std::convert::Infallible;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
+use std::time::Duration;
 
 type AppRef = Arc<AppState>;
 
@@ -36,13 +38,7 @@ impl<T: DeserializeOwned> FromRequest<AppRef> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(request: Request, app: &AppRef) -> Result<Self, ApiError> {
-        let bytes = Bytes::from_request(request, app).await.map_err(|e| {
-            if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::too_large(app.limits.max_body_bytes)
-            } else {
-                ApiError::invalid(format!("cannot read the request body: {e}"), None)
-            }
-        })?;
+        let bytes = read_body(request.into_body(), app.limits.max_body_bytes).await?;
         serde_json::from_slice(&bytes).map(ApiJson).map_err(|e| {
             ApiError::invalid(
                 format!("the request body is not valid JSON for this endpoint: {e}"),
@@ -50,6 +46,50 @@ impl<T: DeserializeOwned> FromRequest<AppRef> for ApiJson<T> {
             )
         })
     }
+}
+
+/// How much of a refused body the server still reads, and for how long, before it answers.
+const DISCARD_BYTES: usize = 32 << 20;
+const DISCARD_TIME: Duration = Duration::from_secs(10);
+
+/// The body, or a 413 once it passes `limit` bytes.
+///
+/// A refused body is read to its end before the answer goes out (see [`discard`]), so a
+/// client that writes all of its body before it reads — most do — gets the 413 instead of a
+/// broken pipe when the server closes a socket that still has unread data.
+async fn read_body(body: Body, limit: usize) -> Result<Bytes, ApiError> {
+    let mut stream = body.into_data_stream();
+    let mut bytes = Vec::new();
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk
+            .map_err(|e| ApiError::invalid(format!("cannot read the request body: {e}"), None))?;
+        if bytes.len() + chunk.len() > limit {
+            discard_rest(stream).await;
+            return Err(ApiError::too_large(limit));
+        }
+        bytes.extend_from_slice(&chunk);
+    }
+    Ok(bytes.into())
+}
+
+/// Reads and drops what is left of a body the server refuses, up to [`DISCARD_BYTES`] and
+/// [`DISCARD_TIME`]; past either the connection closes as before (a client can always send
+/// more than a server should read).
+async fn discard(body: Body) {
+    discard_rest(body.into_data_stream()).await
+}
+
+async fn discard_rest(mut stream: axum::body::BodyDataStream) {
+    let drain = async {
+        let mut read = 0;
+        while let Some(Ok(chunk)) = stream.next().await {
+            read += chunk.len();
+            if read > DISCARD_BYTES {
+                break;
+            }
+        }
+    };
+    let _ = tokio::time::timeout(DISCARD_TIME, drain).await;
 }
 
 /// Lets a request through only with `Authorization: Bearer KEY` when the server has a key.
@@ -66,6 +106,7 @@ pub async fn authenticate(
             .and_then(|v| v.strip_prefix("Bearer "))
             .unwrap_or("");
         if !constant_time_eq(given.trim().as_bytes(), key.as_bytes()) {
+            discard(request.into_body()).await;
             return Err(ApiError::unauthorized());
         }
     }

@@ -129,9 +129,18 @@ fn bad_requests_get_openai_shaped_errors_naming_the_problem() {
         &["256"],
     );
     assert_eq!(e["code"], "context_length_exceeded");
-    let huge = chat_body(&"a".repeat(100_000), 4, json!({}));
-    let e = assert_error(post(Some(KEY), &huge), 413, &["65536"]);
-    assert_eq!(e["code"], "request_too_large");
+    // A client that writes its whole body before it reads (ureq, like most) must still get
+    // the 413, not a broken pipe: the server reads an oversized body to its end (up to a
+    // bound) before it answers. Bodies far past the socket buffers make that race certain.
+    for size in [100_000, 1 << 20, 4 << 20] {
+        let huge = chat_body(&"a".repeat(size), 4, json!({}));
+        for _ in 0..3 {
+            let e = assert_error(post(Some(KEY), &huge), 413, &["65536"]);
+            assert_eq!(e["code"], "request_too_large");
+        }
+        // The same for a refusal that comes before the body is parsed.
+        assert_error(post(None, &huge), 401, &["API key"]);
+    }
     assert_error(
         request("GET", &url(&server, "/v1/nothing"), Some(KEY), None),
         404,
