@@ -494,6 +494,16 @@ mod avx2 {
         _mm256_cvtepi8_epi32(_mm_loadl_epi64(p as *const __m128i))
     }
 
+    /// How far ahead of the block being read the first pass over a group asks for its
+    /// cache lines (the next group's follow contiguously, so the distance runs on into it).
+    ///
+    /// Why: a single-row product streams its matrix from DRAM once, and on a 2-vCPU AMD EPYC
+    /// (Zen 2) the hardware prefetcher alone kept SmolLM2's decode at 59–79 % of the read
+    /// ceiling. Asking 6 KiB ahead made 1-thread decode 15–30 % faster there (4–8 KiB all
+    /// did; 16 KiB less so). Only for the 4- and 5-bit formats: prefetching Q8_0 rows (the
+    /// output heads) measured slower. The result is unchanged: a prefetch is only a hint.
+    const PREFETCH_AHEAD: usize = 6144;
+
     #[target_feature(enable = "avx2,fma,f16c")]
     pub(super) unsafe fn legacy<const F: u8, const R: usize>(
         group: &[u8],
@@ -519,6 +529,14 @@ mod avx2 {
             for b in 0..nb {
                 let meta = g.add(b * mb);
                 let vals = g.add(meta_bytes + b * vb + 32 * h);
+                if h == 0 && F != f::Q8_0 {
+                    let ahead = vals.wrapping_add(PREFETCH_AHEAD);
+                    let mut l = 0;
+                    while l < vb {
+                        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(l) as *const i8);
+                        l += 64;
+                    }
+                }
                 let dw = halfs(meta.add(16 * h));
                 let mw = if has_min {
                     halfs(meta.add(32 + 16 * h))
