@@ -282,7 +282,6 @@ impl KvCache {
         let len = self.len;
         let needed = len + extra;
         for layer in &mut self.layers {
-            let (h, d) = (layer.shape.kv_heads, layer.shape.head_dim);
             let want = match layer.shape.window {
                 Some(w) => (w + extra).min(needed.max(1)),
                 None => needed,
@@ -300,54 +299,22 @@ impl KvCache {
                         * KEY_TILE
                 }
             };
-            let old_slots = layer.slots;
-            let old_window = layer.shape.window;
-            // Grow each store: heads are laid out by slot within a head, so positions move.
-            let mut grown = [Store::new(self.precision), Store::new(self.precision)];
-            for store in &mut grown {
-                store.resize(h * new_slots * d);
+            relay(layer, len, new_slots, self.precision);
+        }
+    }
+
+    /// Gives back the slots past the filled positions (rounded up to a key tile) of every
+    /// layer without a window, so a cache kept for later reuse holds what it has, not the
+    /// doubled room its growth left (up to half of it empty). Ring layers keep their size.
+    /// Every position reads the same before and after.
+    pub(crate) fn compact(&mut self) {
+        let len = self.len;
+        let precision = self.precision;
+        for layer in &mut self.layers {
+            let tight = len.div_ceil(KEY_TILE) * KEY_TILE;
+            if layer.shape.window.is_none() && tight < layer.slots {
+                relay(layer, len, tight, precision);
             }
-            if len > 0 && old_slots > 0 && old_window.is_none() {
-                // Positions keep their slots: copy each head's filled tiles and rows whole.
-                let tiles = len.div_ceil(KEY_TILE) * KEY_TILE;
-                for head in 0..h {
-                    let (from, to) = (head * old_slots * d, head * new_slots * d);
-                    copy_row(&layer.k, &mut grown[0], from, to, tiles * d);
-                    copy_row(&layer.v, &mut grown[1], from, to, len * d);
-                }
-            } else if len > 0 && old_slots > 0 {
-                let held = len.min(old_slots);
-                for head in 0..h {
-                    for pos in len - held..len {
-                        let from = slot_of(old_window, old_slots, pos);
-                        let to = slot_of(old_window, new_slots, pos);
-                        let (k_from, k_to) = (
-                            key_index(old_slots, d, head, from),
-                            key_index(new_slots, d, head, to),
-                        );
-                        for dim in 0..d {
-                            copy_row(
-                                &layer.k,
-                                &mut grown[0],
-                                k_from + dim * KEY_TILE,
-                                k_to + dim * KEY_TILE,
-                                1,
-                            );
-                        }
-                        copy_row(
-                            &layer.v,
-                            &mut grown[1],
-                            (head * old_slots + from) * d,
-                            (head * new_slots + to) * d,
-                            d,
-                        );
-                    }
-                }
-            }
-            let [k, v] = grown;
-            layer.k = k;
-            layer.v = v;
-            layer.slots = new_slots;
         }
     }
 
@@ -502,6 +469,60 @@ fn copy_row(from: &Store, to: &mut Store, src: usize, dst: usize, n: usize) {
     }
 }
 
+/// Re-lays `layer`, which holds positions up to `len`, on `new_slots` slots per head (more,
+/// or for a layer without a window, fewer but at least `len`): heads are laid out by slot
+/// within a head, so positions move.
+fn relay(layer: &mut LayerKv, len: usize, new_slots: usize, precision: KvPrecision) {
+    let (h, d) = (layer.shape.kv_heads, layer.shape.head_dim);
+    let old_slots = layer.slots;
+    let old_window = layer.shape.window;
+    let mut relaid = [Store::new(precision), Store::new(precision)];
+    for store in &mut relaid {
+        store.resize(h * new_slots * d);
+    }
+    if len > 0 && old_slots > 0 && old_window.is_none() {
+        // Positions keep their slots: copy each head's filled tiles and rows whole.
+        let tiles = len.div_ceil(KEY_TILE) * KEY_TILE;
+        for head in 0..h {
+            let (from, to) = (head * old_slots * d, head * new_slots * d);
+            copy_row(&layer.k, &mut relaid[0], from, to, tiles * d);
+            copy_row(&layer.v, &mut relaid[1], from, to, len * d);
+        }
+    } else if len > 0 && old_slots > 0 {
+        let held = len.min(old_slots);
+        for head in 0..h {
+            for pos in len - held..len {
+                let from = slot_of(old_window, old_slots, pos);
+                let to = slot_of(old_window, new_slots, pos);
+                let (k_from, k_to) = (
+                    key_index(old_slots, d, head, from),
+                    key_index(new_slots, d, head, to),
+                );
+                for dim in 0..d {
+                    copy_row(
+                        &layer.k,
+                        &mut relaid[0],
+                        k_from + dim * KEY_TILE,
+                        k_to + dim * KEY_TILE,
+                        1,
+                    );
+                }
+                copy_row(
+                    &layer.v,
+                    &mut relaid[1],
+                    (head * old_slots + from) * d,
+                    (head * new_slots + to) * d,
+                    d,
+                );
+            }
+        }
+    }
+    let [k, v] = relaid;
+    layer.k = k;
+    layer.v = v;
+    layer.slots = new_slots;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -571,6 +592,69 @@ mod tests {
                 unsafe { c.read(0, h, p, true, &mut v) };
                 assert_eq!(v, want, "value {p} of head {h}");
             }
+        }
+    }
+
+    #[test]
+    fn compacting_keeps_every_position_and_gives_back_the_empty_slots() {
+        let full = LayerShape {
+            kv_heads: 2,
+            head_dim: 4,
+            window: None,
+        };
+        let windowed = LayerShape {
+            window: Some(8),
+            ..full
+        };
+        for precision in [KvPrecision::F32, KvPrecision::F16] {
+            let mut c = KvCache::with_shapes(&[full, windowed], 10_000, precision);
+            for _ in 0..25 {
+                c.reserve(13);
+                let start = c.len();
+                for p in start..start + 13 {
+                    for layer in 0..2 {
+                        for h in 0..2 {
+                            let k = [p as f32, h as f32, layer as f32, 1.0];
+                            let v = [-(p as f32), h as f32, layer as f32, 2.0];
+                            unsafe { c.write(layer, h, p, &k, &v) };
+                        }
+                    }
+                }
+                c.advance(13);
+            }
+            let (before, ring_slots) = (c.bytes(), c.slots(1));
+            assert!(
+                c.slots(0) > 325 + KEY_TILE,
+                "growth left room: {}",
+                c.slots(0)
+            );
+            c.compact();
+            assert_eq!(c.slots(0), 325usize.div_ceil(KEY_TILE) * KEY_TILE);
+            assert_eq!(c.slots(1), ring_slots, "a ring keeps its size");
+            assert!(c.bytes() < before);
+            let read = |c: &KvCache, layer: usize, h: usize, p: usize, value: bool| {
+                let mut out = [0f32; 4];
+                unsafe { c.read(layer, h, p, value, &mut out) };
+                out
+            };
+            for h in 0..2 {
+                for p in 0..325 {
+                    assert_eq!(read(&c, 0, h, p, false), [p as f32, h as f32, 0.0, 1.0]);
+                    assert_eq!(read(&c, 0, h, p, true), [-(p as f32), h as f32, 0.0, 2.0]);
+                }
+                for p in 325 - 8..325 {
+                    assert_eq!(read(&c, 1, h, p, false), [p as f32, h as f32, 1.0, 1.0]);
+                }
+            }
+            // It grows again from there, keeping what it had.
+            c.reserve(1);
+            for h in 0..2 {
+                unsafe { c.write(0, h, 325, &[9.0; 4], &[9.0; 4]) };
+                unsafe { c.write(1, h, 325, &[9.0; 4], &[9.0; 4]) };
+            }
+            c.advance(1);
+            assert_eq!(read(&c, 0, 1, 324, false), [324.0, 1.0, 0.0, 1.0]);
+            assert_eq!(read(&c, 0, 1, 325, true), [9.0; 4]);
         }
     }
 

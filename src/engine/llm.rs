@@ -489,10 +489,12 @@ impl Llm {
     /// plain least recently used when none does. So callers that interleave several
     /// conversations, each making many calls on one long prefix, keep every conversation's
     /// prefix as long as there is room for one entry per conversation.
-    pub(crate) fn checkin_cache(&mut self, tokens: Vec<u32>, cache: KvCache) {
+    pub(crate) fn checkin_cache(&mut self, tokens: Vec<u32>, mut cache: KvCache) {
         if self.prefix_capacity == 0 {
             return;
         }
+        // A stored entry holds its positions only, not the room its growth left.
+        cache.compact();
         self.clock += 1;
         self.prefixes.push(CachedPrefix {
             tokens,
