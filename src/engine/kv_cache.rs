@@ -14,6 +14,18 @@
 //! window: a ring of `window + n` slots, position `p` in slot `p % slots`, where `n` is the
 //! most new positions one forward pass has written (every new query must still see the
 //! `window - 1` keys before it while the pass's own keys are being written).
+//!
+//! A layer without a window may start with a *base*: whole tiles of positions frozen in
+//! segments that several caches share (the prefix cache stores an entry frozen, and every
+//! sequence that starts from it reads that part from the one copy; freezing that sequence
+//! in turn adds a segment for what it added, so a conversation's calls all share the first
+//! one's prompt). The sequences
+//! of a batch that share a prompt prefix then share its memory traffic in attention, one
+//! sequence's pass leaving the prefix's tiles in the CPU's caches for the next, instead of
+//! each streaming its own copy from memory; and starting from a prefix copies at most a tile.
+//! A cache only ever writes positions past its base.
+
+use std::sync::Arc;
 
 use half::f16;
 
@@ -92,28 +104,208 @@ impl Store {
     }
 }
 
-struct LayerKv {
-    shape: LayerShape,
-    /// Slots allocated per head.
+/// Whole tiles of positions of a layer without a window, never written again: a part of a
+/// layer that several caches share.
+struct Frozen {
+    /// Slots per head: the frozen positions, a whole number of tiles.
     slots: usize,
     k: Store,
     v: Store,
 }
 
+/// Positions `start..end` of a layer, held by `frozen` (position `p` in slot `p - start`).
+#[derive(Clone)]
+struct Segment {
+    frozen: Arc<Frozen>,
+    start: usize,
+    end: usize,
+}
+
+/// A layer's base grows by one segment each time it is frozen; past this many, freezing
+/// copies the whole base into one segment, so looking a position up stays short.
+const MAX_SEGMENTS: usize = 8;
+
+struct LayerKv {
+    shape: LayerShape,
+    /// Positions `0..base_len` (a multiple of [`KEY_TILE`]) are read from these consecutive
+    /// segments, which other caches may share; the own stores hold the positions from
+    /// `base_len` on, position `p` in slot `p - base_len`. Empty (and `base_len` 0) for a
+    /// sliding-window layer.
+    base: Vec<Segment>,
+    base_len: usize,
+    /// Own slots allocated per head.
+    slots: usize,
+    k: Store,
+    v: Store,
+}
+
+/// Where one position of a layer is stored: the stores, their slots per head, the slot.
+struct Place<'a> {
+    k: &'a Store,
+    v: &'a Store,
+    slots: usize,
+    slot: usize,
+}
+
+impl Place<'_> {
+    /// Where the value of `head` starts.
+    fn value_at(&self, head: usize, head_dim: usize) -> usize {
+        (head * self.slots + self.slot) * head_dim
+    }
+
+    /// Where dimension 0 of the key of `head` is; dimension `d` is `d * KEY_TILE` further.
+    fn key_at(&self, head: usize, head_dim: usize) -> usize {
+        key_index(self.slots, head_dim, head, self.slot)
+    }
+}
+
 impl LayerKv {
-    fn slot(&self, pos: usize) -> usize {
-        slot_of(self.shape.window, self.slots, pos)
+    fn new(shape: LayerShape, precision: KvPrecision) -> LayerKv {
+        LayerKv {
+            shape,
+            base: Vec::new(),
+            base_len: 0,
+            slots: 0,
+            k: Store::new(precision),
+            v: Store::new(precision),
+        }
     }
 
-    /// Where the value of `head` at `slot` starts.
-    fn value_at(&self, head: usize, slot: usize) -> usize {
-        (head * self.slots + slot) * self.shape.head_dim
+    /// Where position `pos` is (in a base segment below `base_len`, else in the own stores).
+    fn place(&self, pos: usize) -> Place<'_> {
+        if pos < self.base_len {
+            let s = self
+                .base
+                .iter()
+                .find(|s| pos < s.end)
+                .expect("the segments cover the base");
+            return Place {
+                k: &s.frozen.k,
+                v: &s.frozen.v,
+                slots: s.frozen.slots,
+                slot: pos - s.start,
+            };
+        }
+        Place {
+            k: &self.k,
+            v: &self.v,
+            slots: self.slots,
+            slot: slot_of(self.shape.window, self.slots, pos - self.base_len),
+        }
     }
 
-    /// Where dimension 0 of the key of `head` at `slot` is; dimension `d` is `d * KEY_TILE`
-    /// further.
-    fn key_at(&self, head: usize, slot: usize) -> usize {
-        key_index(self.slots, self.shape.head_dim, head, slot)
+    /// A layer holding positions `0..len` of this one: it shares the base segments below
+    /// `len` (one that `len` cuts, up to its last whole tile below `len`) and copies the
+    /// rest. Sliding-window layers are copied whole.
+    fn share_prefix(&self, len: usize, precision: KvPrecision) -> LayerKv {
+        if self.shape.window.is_some() {
+            let n = self.shape.kv_heads * self.slots * self.shape.head_dim;
+            return LayerKv {
+                shape: self.shape,
+                base: Vec::new(),
+                base_len: 0,
+                slots: self.slots,
+                k: self.k.clone_prefix(n, precision),
+                v: self.v.clone_prefix(n, precision),
+            };
+        }
+        let cut = self.base_len.min(len / KEY_TILE * KEY_TILE);
+        let base: Vec<Segment> = self
+            .base
+            .iter()
+            .filter(|s| s.start < cut)
+            .map(|s| Segment {
+                end: s.end.min(cut),
+                ..s.clone()
+            })
+            .collect();
+        let mut out = LayerKv {
+            base,
+            base_len: cut,
+            slots: (len - cut).div_ceil(KEY_TILE) * KEY_TILE,
+            ..LayerKv::new(self.shape, precision)
+        };
+        out.resize_own();
+        copy_tiles(self, &mut out, cut..len);
+        out
+    }
+
+    /// Allocates the own stores for `self.slots` slots per head.
+    fn resize_own(&mut self) {
+        let n = self.shape.kv_heads * self.slots * self.shape.head_dim;
+        self.k.resize(n);
+        self.v.resize(n);
+    }
+
+    /// Freezes the own whole tiles of positions `0..len` into a new base segment and keeps
+    /// the last, partly filled tile in the own stores, so that every cache started from this
+    /// one shares all its whole tiles, and those it shared already with its own origin.
+    fn freeze(&mut self, len: usize, precision: KvPrecision) {
+        if self.shape.window.is_some() || len == 0 {
+            return;
+        }
+        let whole = len / KEY_TILE * KEY_TILE;
+        // Past MAX_SEGMENTS, the whole base is copied into one segment.
+        let from = if self.base.len() >= MAX_SEGMENTS {
+            0
+        } else {
+            self.base_len
+        };
+        let mut base = if from == 0 {
+            Vec::new()
+        } else {
+            self.base.clone()
+        };
+        if whole > from {
+            let mut frozen = LayerKv {
+                base_len: from,
+                slots: whole - from,
+                ..LayerKv::new(self.shape, precision)
+            };
+            frozen.resize_own();
+            copy_tiles(self, &mut frozen, from..whole);
+            base.push(Segment {
+                frozen: Arc::new(Frozen {
+                    slots: whole - from,
+                    k: frozen.k,
+                    v: frozen.v,
+                }),
+                start: from,
+                end: whole,
+            });
+        }
+        // The own stores keep the positions past the base, tightened to their tile.
+        let mut own = LayerKv {
+            base_len: whole,
+            slots: (len - whole).div_ceil(KEY_TILE) * KEY_TILE,
+            ..LayerKv::new(self.shape, precision)
+        };
+        own.resize_own();
+        copy_tiles(self, &mut own, whole..len);
+        own.base = base;
+        *self = own;
+    }
+}
+
+/// Copies the tiles of positions `range` (the whole tiles that hold them) from `from` to the
+/// own stores of `to`, a layer without a window whose base ends at or before `range.start`
+/// (a multiple of [`KEY_TILE`]).
+fn copy_tiles(from: &LayerKv, to: &mut LayerKv, range: std::ops::Range<usize>) {
+    debug_assert!(to.shape.window.is_none() && range.start.is_multiple_of(KEY_TILE));
+    debug_assert!(to.base_len <= range.start);
+    let (h, d) = (from.shape.kv_heads, from.shape.head_dim);
+    let mut first = range.start;
+    while first < range.end {
+        let n = KEY_TILE.min(range.end - first);
+        let src = from.place(first);
+        let dst_slot = first - to.base_len;
+        for head in 0..h {
+            let (k_from, k_to) = (src.key_at(head, d), key_index(to.slots, d, head, dst_slot));
+            copy_row(src.k, &mut to.k, k_from, k_to, KEY_TILE * d);
+            let (v_from, v_to) = (src.value_at(head, d), (head * to.slots + dst_slot) * d);
+            copy_row(src.v, &mut to.v, v_from, v_to, n * d);
+        }
+        first += KEY_TILE;
     }
 }
 
@@ -163,12 +355,7 @@ impl KvCache {
         KvCache {
             layers: shapes
                 .iter()
-                .map(|&shape| LayerKv {
-                    shape,
-                    slots: 0,
-                    k: Store::new(precision),
-                    v: Store::new(precision),
-                })
+                .map(|&shape| LayerKv::new(shape, precision))
                 .collect(),
             len: 0,
             max_len,
@@ -194,7 +381,7 @@ impl KvCache {
         self.precision
     }
 
-    /// Bytes of keys and values held.
+    /// Bytes of keys and values held, a shared base counted in full by every cache holding it.
     pub fn bytes(&self) -> usize {
         let elem = match self.precision {
             KvPrecision::F16 => 2,
@@ -202,8 +389,20 @@ impl KvCache {
         };
         self.layers
             .iter()
-            .map(|l| (l.k.len() + l.v.len()) * elem)
+            .map(|l| {
+                let base: usize = l
+                    .base
+                    .iter()
+                    .map(|s| s.frozen.k.len() + s.frozen.v.len())
+                    .sum();
+                (l.k.len() + l.v.len() + base) * elem
+            })
             .sum()
+    }
+
+    /// Positions of `layer` read from a shared base (tests).
+    pub fn shared_len(&self, layer: usize) -> usize {
+        self.layers.get(layer).map_or(0, |l| l.base_len)
     }
 
     /// Forgets every position from `len` on and returns how many positions are kept. That is
@@ -213,7 +412,18 @@ impl KvCache {
         let len = len.min(self.len);
         if !self.can_keep(len) {
             self.len = 0;
+            for layer in &mut self.layers {
+                if !layer.base.is_empty() {
+                    *layer = LayerKv::new(layer.shape, self.precision);
+                }
+            }
             return 0;
+        }
+        // A layer whose base reaches past `len` keeps the base's whole tiles below it.
+        for layer in &mut self.layers {
+            if layer.base_len > len {
+                *layer = layer.share_prefix(len, self.precision);
+            }
         }
         self.len = len;
         len
@@ -236,52 +446,54 @@ impl KvCache {
 
     /// Forgets everything.
     pub fn clear(&mut self) {
-        self.len = 0;
+        self.truncate(0);
     }
 
-    /// A deep copy of the filled part, so the copy and the original can diverge.
+    /// A copy of the filled part, so the copy and the original can diverge (they share the
+    /// base, which neither writes).
     pub fn try_clone(&self) -> Result<KvCache, std::convert::Infallible> {
-        Ok(self.clone_filled())
+        Ok(self.clone_prefix(self.len).0)
     }
 
-    /// A deep copy holding the first `len` positions (fewer if a sliding-window layer no
-    /// longer holds the window `len` needs), and how many it holds: the original stays as it
-    /// is, so several sequences can start from one cached prefix.
+    /// A copy holding the first `len` positions (fewer if a sliding-window layer no longer
+    /// holds the window `len` needs), and how many it holds: the original stays as it is, so
+    /// several sequences can start from one cached prefix. The copy shares the whole tiles of
+    /// the original's base below `len` and copies the rest (at most a tile past the base of a
+    /// [`Self::freeze`]d cache).
     pub(crate) fn clone_prefix(&self, len: usize) -> (KvCache, usize) {
-        let mut copy = self.clone_filled();
-        let kept = copy.truncate(len);
-        (copy, kept)
-    }
-
-    fn clone_filled(&self) -> KvCache {
+        let len = len.min(self.len);
+        if !self.can_keep(len) {
+            let shapes: Vec<LayerShape> = self.layers.iter().map(|l| l.shape).collect();
+            return (
+                KvCache::with_shapes(&shapes, self.max_len, self.precision),
+                0,
+            );
+        }
         let layers = self
             .layers
             .iter()
-            .map(|l| {
-                let per_head = l.slots;
-                let n = l.shape.kv_heads * per_head * l.shape.head_dim;
-                LayerKv {
-                    shape: l.shape,
-                    slots: l.slots,
-                    k: l.k.clone_prefix(n, self.precision),
-                    v: l.v.clone_prefix(n, self.precision),
-                }
-            })
+            .map(|l| l.share_prefix(len, self.precision))
             .collect();
-        KvCache {
+        // Rings are copied whole, with the original's length; truncating forgets their
+        // positions past `len` (the other layers hold `len` already).
+        let mut copy = KvCache {
             layers,
             len: self.len,
             max_len: self.max_len,
             precision: self.precision,
-        }
+        };
+        let kept = copy.truncate(len);
+        (copy, kept)
     }
 
     /// Makes room for `extra` more positions in every layer (a ring grows to `window + extra`
     /// slots, re-laying the positions it holds).
     pub(crate) fn reserve(&mut self, extra: usize) {
         let len = self.len;
-        let needed = len + extra;
         for layer in &mut self.layers {
+            // The own stores hold the positions past the base.
+            let own = len - layer.base_len;
+            let needed = own + extra;
             let want = match layer.shape.window {
                 Some(w) => (w + extra).min(needed.max(1)),
                 None => needed,
@@ -299,22 +511,19 @@ impl KvCache {
                         * KEY_TILE
                 }
             };
-            relay(layer, len, new_slots, self.precision);
+            relay(layer, own, new_slots, self.precision);
         }
     }
 
-    /// Gives back the slots past the filled positions (rounded up to a key tile) of every
-    /// layer without a window, so a cache kept for later reuse holds what it has, not the
-    /// doubled room its growth left (up to half of it empty). Ring layers keep their size.
+    /// Readies a cache to be kept for reuse: every layer without a window moves its whole
+    /// tiles into a frozen base that the caches started from it share
+    /// ([`Self::clone_prefix`]), keeping only the last, partly filled tile as its own, so it
+    /// holds what it has, not the doubled room its growth left. Ring layers keep their size.
     /// Every position reads the same before and after.
-    pub(crate) fn compact(&mut self) {
-        let len = self.len;
-        let precision = self.precision;
+    pub(crate) fn freeze(&mut self) {
+        let (len, precision) = (self.len, self.precision);
         for layer in &mut self.layers {
-            let tight = len.div_ceil(KEY_TILE) * KEY_TILE;
-            if layer.shape.window.is_none() && tight < layer.slots {
-                relay(layer, len, tight, precision);
-            }
+            layer.freeze(len, precision);
         }
     }
 
@@ -336,9 +545,10 @@ impl KvCache {
     pub(crate) unsafe fn write(&self, layer: usize, head: usize, pos: usize, k: &[f32], v: &[f32]) {
         let l = &self.layers[layer];
         let d = l.shape.head_dim;
-        let slot = l.slot(pos);
-        let at = l.value_at(head, slot);
-        match &l.v {
+        assert!(pos >= l.base_len, "position {pos} is in the frozen base");
+        let place = l.place(pos);
+        let at = place.value_at(head, d);
+        match place.v {
             Store::F16(b) => {
                 use half::slice::HalfFloatSliceExt;
                 b.slice_mut(at..at + d).convert_from_f32_slice(v);
@@ -346,8 +556,8 @@ impl KvCache {
             Store::F32(b) => b.slice_mut(at..at + d).copy_from_slice(v),
         }
         // A key goes down one column of its tile.
-        let at = l.key_at(head, slot);
-        match &l.k {
+        let at = place.key_at(head, d);
+        match place.k {
             Store::F16(b) => {
                 use half::slice::HalfFloatSliceExt;
                 let mut half = [f16::ZERO; 64];
@@ -368,8 +578,8 @@ impl KvCache {
     }
 
     /// The values of one head at the `n` positions `first..first + n`, consecutive rows of
-    /// `head_dim`, as stored. The positions must not cross a multiple of [`KEY_TILE`] unless
-    /// the layer holds every position (a tile of slots never wraps around a ring).
+    /// `head_dim`, as stored. The positions must not cross a multiple of [`KEY_TILE`] (a tile
+    /// of slots never wraps around a ring, nor straddles the end of a base).
     ///
     /// # Safety
     /// No thread writes those positions while the rows are borrowed.
@@ -383,13 +593,13 @@ impl KvCache {
     ) -> KvRow<'_> {
         let l = &self.layers[layer];
         let d = l.shape.head_dim;
-        let slot = l.slot(first);
+        let place = l.place(first);
         assert!(
-            slot + n <= l.slots,
-            "value rows {first}+{n} wrap around the ring"
+            place.slot + n <= place.slots && (first >= l.base_len || first + n <= l.base_len),
+            "value rows {first}+{n} wrap around the ring or straddle the base"
         );
-        let at = l.value_at(head, slot);
-        match &l.v {
+        let at = place.value_at(head, d);
+        match place.v {
             Store::F16(b) => KvRow::F16(b.slice(at..at + n * d)),
             Store::F32(b) => KvRow::F32(b.slice(at..at + n * d)),
         }
@@ -409,8 +619,9 @@ impl KvCache {
         let n = l.shape.head_dim * KEY_TILE;
         // An aligned tile of positions is an aligned tile of slots (slots come in whole
         // tiles), also in a ring.
-        let at = l.key_at(head, l.slot(first));
-        match &l.k {
+        let place = l.place(first);
+        let at = place.key_at(head, l.shape.head_dim);
+        match place.k {
             Store::F16(b) => KvRow::F16(b.slice(at..at + n)),
             Store::F32(b) => KvRow::F32(b.slice(at..at + n)),
         }
@@ -431,11 +642,11 @@ impl KvCache {
     ) {
         let l = &self.layers[layer];
         let d = l.shape.head_dim;
-        let slot = l.slot(pos);
+        let place = l.place(pos);
         let (store, at, step) = if value {
-            (&l.v, l.value_at(head, slot), 1)
+            (place.v, place.value_at(head, d), 1)
         } else {
-            (&l.k, l.key_at(head, slot), KEY_TILE)
+            (place.k, place.key_at(head, d), KEY_TILE)
         };
         for (dim, o) in out[..d].iter_mut().enumerate() {
             *o = match store {
@@ -596,31 +807,11 @@ mod tests {
     }
 
     #[test]
-    fn compacting_keeps_every_position_and_gives_back_the_empty_slots() {
-        let full = LayerShape {
-            kv_heads: 2,
-            head_dim: 4,
-            window: None,
-        };
-        let windowed = LayerShape {
-            window: Some(8),
-            ..full
-        };
+    fn freezing_keeps_every_position_and_gives_back_the_empty_slots() {
         for precision in [KvPrecision::F32, KvPrecision::F16] {
-            let mut c = KvCache::with_shapes(&[full, windowed], 10_000, precision);
+            let mut c = two_layers(precision, 0);
             for _ in 0..25 {
-                c.reserve(13);
-                let start = c.len();
-                for p in start..start + 13 {
-                    for layer in 0..2 {
-                        for h in 0..2 {
-                            let k = [p as f32, h as f32, layer as f32, 1.0];
-                            let v = [-(p as f32), h as f32, layer as f32, 2.0];
-                            unsafe { c.write(layer, h, p, &k, &v) };
-                        }
-                    }
-                }
-                c.advance(13);
+                extend(&mut c, 13, 1.0);
             }
             let (before, ring_slots) = (c.bytes(), c.slots(1));
             assert!(
@@ -628,8 +819,11 @@ mod tests {
                 "growth left room: {}",
                 c.slots(0)
             );
-            c.compact();
-            assert_eq!(c.slots(0), 325usize.div_ceil(KEY_TILE) * KEY_TILE);
+            c.freeze();
+            // 325 = 20 whole tiles in the base + 5 positions in one own tile.
+            assert_eq!(c.shared_len(0), 320);
+            assert_eq!(c.slots(0), KEY_TILE);
+            assert_eq!(c.shared_len(1), 0, "a ring has no base");
             assert_eq!(c.slots(1), ring_slots, "a ring keeps its size");
             assert!(c.bytes() < before);
             let read = |c: &KvCache, layer: usize, h: usize, p: usize, value: bool| {
@@ -640,7 +834,7 @@ mod tests {
             for h in 0..2 {
                 for p in 0..325 {
                     assert_eq!(read(&c, 0, h, p, false), [p as f32, h as f32, 0.0, 1.0]);
-                    assert_eq!(read(&c, 0, h, p, true), [-(p as f32), h as f32, 0.0, 2.0]);
+                    assert_eq!(read(&c, 0, h, p, true), [-(p as f32), h as f32, 0.0, 1.0]);
                 }
                 for p in 325 - 8..325 {
                     assert_eq!(read(&c, 1, h, p, false), [p as f32, h as f32, 1.0, 1.0]);
@@ -678,6 +872,147 @@ mod tests {
         assert!(!c.can_keep(keep));
         assert_eq!(c.truncate(keep), 0);
         assert!(c.is_empty());
+    }
+
+    /// A cache with one full-context and one sliding-window layer (window 8), `n` positions
+    /// whose key and value tell position, head and layer (and `tag` the writer).
+    fn two_layers(precision: KvPrecision, n: usize) -> KvCache {
+        let full = LayerShape {
+            kv_heads: 2,
+            head_dim: 4,
+            window: None,
+        };
+        let windowed = LayerShape {
+            window: Some(8),
+            ..full
+        };
+        let mut c = KvCache::with_shapes(&[full, windowed], 10_000, precision);
+        extend(&mut c, n, 0.0);
+        c
+    }
+
+    fn extend(c: &mut KvCache, n: usize, tag: f32) {
+        c.reserve(n);
+        let start = c.len();
+        for p in start..start + n {
+            for layer in 0..2 {
+                for h in 0..2 {
+                    let k = [p as f32, h as f32, layer as f32, tag];
+                    let v = [-(p as f32), h as f32, layer as f32, tag];
+                    unsafe { c.write(layer, h, p, &k, &v) };
+                }
+            }
+        }
+        c.advance(n);
+    }
+
+    fn entry(c: &KvCache, layer: usize, h: usize, p: usize) -> ([f32; 4], [f32; 4]) {
+        let (mut k, mut v) = ([0f32; 4], [0f32; 4]);
+        unsafe {
+            c.read(layer, h, p, false, &mut k);
+            c.read(layer, h, p, true, &mut v);
+        }
+        (k, v)
+    }
+
+    #[test]
+    fn caches_started_from_a_frozen_one_share_its_tiles_and_diverge_past_them() {
+        for precision in [KvPrecision::F32, KvPrecision::F16] {
+            let mut stored = two_layers(precision, 100);
+            stored.freeze();
+            assert_eq!(stored.shared_len(0), 96);
+            // Two continuations from 70 positions: they share the base's 4 whole tiles
+            // below 70 (64 positions) and each writes its own positions from 70 on.
+            let (mut a, kept) = stored.clone_prefix(70);
+            assert_eq!((kept, a.len(), a.shared_len(0)), (70, 70, 64));
+            let (mut b, _) = stored.clone_prefix(70);
+            let same_base = |x: &KvCache, y: &KvCache| match (
+                x.layers[0].base.first(),
+                y.layers[0].base.first(),
+            ) {
+                (Some(p), Some(q)) => Arc::ptr_eq(&p.frozen, &q.frozen),
+                _ => false,
+            };
+            assert!(same_base(&a, &stored) && same_base(&b, &stored));
+            extend(&mut a, 40, 1.0);
+            extend(&mut b, 5, 2.0);
+            for h in 0..2 {
+                for p in 0..70 {
+                    let want = entry(&stored, 0, h, p);
+                    assert_eq!(entry(&a, 0, h, p), want, "a: position {p}");
+                    assert_eq!(entry(&b, 0, h, p), want, "b: position {p}");
+                }
+                for p in 70..110 {
+                    assert_eq!(entry(&a, 0, h, p).0, [p as f32, h as f32, 0.0, 1.0]);
+                }
+                for p in 70..75 {
+                    assert_eq!(entry(&b, 0, h, p).1, [-(p as f32), h as f32, 0.0, 2.0]);
+                }
+                // The stored cache is untouched by either.
+                for p in 70..100 {
+                    assert_eq!(entry(&stored, 0, h, p).0, [p as f32, h as f32, 0.0, 0.0]);
+                }
+                // The ring was copied and diverged too.
+                for p in 110 - 8..110 {
+                    assert_eq!(entry(&a, 1, h, p).0, [p as f32, h as f32, 1.0, 1.0]);
+                }
+            }
+            // A continuation frozen in turn keeps sharing the first 64 positions and adds a
+            // segment for its own whole tiles, readable as before.
+            a.freeze();
+            assert_eq!(a.shared_len(0), 96, "110 positions: 6 whole tiles");
+            assert!(same_base(&a, &stored));
+            assert_eq!(a.layers[0].base.len(), 2);
+            for p in 0..110 {
+                let tag = if p < 70 { 0.0 } else { 1.0 };
+                assert_eq!(
+                    entry(&a, 0, 1, p).0,
+                    [p as f32, 1.0, 0.0, tag],
+                    "position {p}"
+                );
+            }
+            // Truncating into the base keeps the tiles below the cut and copies the rest.
+            assert_eq!(a.truncate(40), 40);
+            assert_eq!(a.shared_len(0), 32);
+            for p in 0..40 {
+                assert_eq!(entry(&a, 0, 0, p), entry(&stored, 0, 0, p));
+            }
+            extend(&mut a, 3, 3.0);
+            assert_eq!(entry(&a, 0, 0, 41).0, [41.0, 0.0, 0.0, 3.0]);
+            assert_eq!(entry(&stored, 0, 0, 41).0, [41.0, 0.0, 0.0, 0.0]);
+            a.clear();
+            assert_eq!((a.len(), a.shared_len(0)), (0, 0));
+        }
+    }
+
+    #[test]
+    fn a_long_chain_of_continuations_stays_readable_and_its_segments_few() {
+        let mut c = two_layers(KvPrecision::F16, 20);
+        for round in 1..=20 {
+            c.freeze();
+            assert!(c.layers[0].base.len() <= MAX_SEGMENTS, "round {round}");
+            let (mut next, kept) = c.clone_prefix(c.len() - 3);
+            assert_eq!(kept, c.len() - 3);
+            extend(&mut next, 20, round as f32);
+            c = next;
+        }
+        // Position p was last written by the round whose extension covered it.
+        let mut writer = vec![0.0f32; c.len()];
+        let mut len = 20;
+        for round in 1..=20 {
+            len -= 3;
+            for w in &mut writer[len..len + 20] {
+                *w = round as f32;
+            }
+            len += 20;
+        }
+        for (p, &tag) in writer.iter().enumerate() {
+            assert_eq!(
+                entry(&c, 0, 1, p).0,
+                [p as f32, 1.0, 0.0, tag],
+                "position {p}"
+            );
+        }
     }
 
     #[test]

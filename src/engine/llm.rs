@@ -493,8 +493,9 @@ impl Llm {
         if self.prefix_capacity == 0 {
             return;
         }
-        // A stored entry holds its positions only, not the room its growth left.
-        cache.compact();
+        // A stored entry holds its positions only, not the room its growth left, and in a
+        // frozen base that the sequences started from it share.
+        cache.freeze();
         self.clock += 1;
         self.prefixes.push(CachedPrefix {
             tokens,

@@ -597,8 +597,12 @@ pub fn transfer_many_observed(
     let live_tasks = states.iter().filter(|s| s.is_ok()).count();
     // A task's calls branch after the shared S and G: p_rag (the RAG variants' Φc and Φp),
     // G_t (Φts, decomposition) and C + P (a property variant's later stages, one branch per
-    // such variant); one cached prefix per branch per variant bounds them all.
-    generator.reserve_prefix_cache(live_tasks * (variants.len() + 1) + 1);
+    // such variant); one cached prefix per branch per variant bounds them all. Twice that
+    // per variant keeps each variant's Φts alive through its decomposition, so that a
+    // rewrite (whose prompt is the Φts prompt and the findings) starts from all of it rather
+    // than from G_t's end. Entries share what they share with their origin, so the room costs
+    // little memory (see `KvCache::freeze`).
+    generator.reserve_prefix_cache(live_tasks * (2 * variants.len() + 1) + 1);
     let mut calls: Vec<CallRecord> = Vec::new();
 
     loop {

@@ -198,6 +198,49 @@ fn later_calls_parse_and_refinement_rounds_are_traced() {
     }
 }
 
+/// A rewrite's prompt is its chain's Φts prompt followed by the findings, and the pipeline
+/// keeps that Φts in the prefix cache through the decomposition
+/// (`TextGenerator::reserve_prefix_cache`), so the rewrite computes only the findings, not
+/// the Φts prompt again from G_t's end (before: `goal`'s rewrite here reused 332 of its 896
+/// prompt tokens, its first Φts having 637).
+#[test]
+fn a_rewrite_starts_from_its_first_target_sequence_prompt_in_the_prefix_cache() {
+    let run = run();
+    let first_of = |v: Variant| {
+        run.calls
+            .iter()
+            .find(|c| c.stage == Stage::TargetSequence && c.round == 0 && c.variants.contains(&v))
+            .expect("every chain has a first Φts")
+    };
+    let rewrites: Vec<_> = run
+        .calls
+        .iter()
+        .filter(|c| c.stage == Stage::TargetSequence && c.round == 1)
+        .collect();
+    assert!(
+        !rewrites.is_empty(),
+        "SmolLM2's first plans fail on this task, so some chain rewrites"
+    );
+    for rewrite in &rewrites {
+        let first = first_of(rewrite.variants[0]);
+        assert!(
+            rewrite.messages[1]
+                .content
+                .starts_with(first.messages[1].content.as_str()),
+            "a rewrite extends its Φts prompt"
+        );
+        // All but the end of the user's turn and the assistant's header (a few tokens).
+        assert!(
+            rewrite.reused_prompt_tokens + 8 >= first.prompt_tokens,
+            "{:?}: the rewrite reused {} of {} tokens; its Φts prompt has {}",
+            rewrite.variants,
+            rewrite.reused_prompt_tokens,
+            rewrite.prompt_tokens,
+            first.prompt_tokens
+        );
+    }
+}
+
 /// A step text the model wrote holds no JSON or markup characters: SmolLM2 used to run a
 /// step's text on into the document's syntax (`"... (salt, pot)}}]} {"`) or copy a rewrite
 /// prompt's `[ids]` listing into it, until the schema's text pattern forbade them.
