@@ -36,6 +36,13 @@ use std::ops::Range;
 /// Output rows per group: one 32-bit lane of a 512-bit vector each.
 pub const GROUP: usize = 16;
 
+/// Activation rows [`Matrix::matmul_groups`] takes through all its groups before the next
+/// rows: 64 rows of a 576- or 1,536-wide input (37–98 KiB of 8-bit values) stay in a Zen 2's
+/// 512 KiB L2 together with a thread's share of the weights. Measured on the AMD EPYC, one
+/// thread, a 1536 × 576 Q4_1 matrix times 4,096 rows: 46–74 GOPS unblocked, 88–102 at 64
+/// rows (16–256 all did about as well); 576 × 1536: 52–54 → 74–84.
+pub const ROW_BLOCK: usize = 64;
+
 /// Weight formats with kernels here.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Format {
@@ -420,43 +427,71 @@ impl Matrix {
             self.act_kind()
         );
         assert!(groups.end <= self.groups);
+        assert!(
+            groups.start * GROUP >= first,
+            "group {} lies before the first output row {first}",
+            groups.start
+        );
         let m = x.rows;
-        for g in groups {
-            let data = self.group(g);
-            let base = g * GROUP;
-            let lanes = GROUP.min(self.rows - base);
-            assert!(
-                base >= first,
-                "group {g} lies before the first output row {first}"
-            );
-            let store = |r: usize, vals: &[f32; GROUP]| {
-                let row = out.add(r * stride + base - first);
-                for (i, &v) in vals.iter().enumerate().take(lanes) {
-                    let v = match &self.bias {
-                        Some(b) => v + b[base + i],
-                        None => v,
-                    };
-                    let p = row.add(i);
-                    if accumulate {
-                        *p += v;
-                    } else {
-                        *p = v;
-                    }
-                }
-            };
-            let mut r = 0;
-            while r + 4 <= m {
-                let v = (self.kernel.four)(data, self.meta_bytes, x, r);
-                for (i, v) in v.iter().enumerate() {
-                    store(r + i, v);
-                }
-                r += 4;
+        // Rows in blocks, every group per block: a long prompt's activations (thousands of
+        // rows) would otherwise be streamed from L3 or memory once per group, while a block
+        // of them stays in L2 across the groups, whose weights stay there too.
+        let mut block = 0;
+        while block < m {
+            let end = (block + ROW_BLOCK).min(m);
+            for g in groups.clone() {
+                self.matmul_group_rows(x, g, block..end, out, stride, first, accumulate);
             }
-            while r < m {
-                let v = (self.kernel.one)(data, self.meta_bytes, x, r);
-                store(r, &v[0]);
-                r += 1;
+            block = end;
+        }
+    }
+
+    /// One group of output rows for activation rows `rows`, four at a time.
+    ///
+    /// # Safety
+    /// As for [`Self::matmul_groups`].
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    unsafe fn matmul_group_rows(
+        &self,
+        x: &Activations,
+        g: usize,
+        rows: Range<usize>,
+        out: *mut f32,
+        stride: usize,
+        first: usize,
+        accumulate: bool,
+    ) {
+        let data = self.group(g);
+        let base = g * GROUP;
+        let lanes = GROUP.min(self.rows - base);
+        let store = |r: usize, vals: &[f32; GROUP]| {
+            let row = out.add(r * stride + base - first);
+            for (i, &v) in vals.iter().enumerate().take(lanes) {
+                let v = match &self.bias {
+                    Some(b) => v + b[base + i],
+                    None => v,
+                };
+                let p = row.add(i);
+                if accumulate {
+                    *p += v;
+                } else {
+                    *p = v;
+                }
             }
+        };
+        let mut r = rows.start;
+        while r + 4 <= rows.end {
+            let v = (self.kernel.four)(data, self.meta_bytes, x, r);
+            for (i, v) in v.iter().enumerate() {
+                store(r + i, v);
+            }
+            r += 4;
+        }
+        while r < rows.end {
+            let v = (self.kernel.one)(data, self.meta_bytes, x, r);
+            store(r, &v[0]);
+            r += 1;
         }
     }
 

@@ -120,7 +120,8 @@ fn simd_kernels_match_the_scalar_kernels_bit_for_bit() {
 
 #[test]
 fn a_row_gives_the_same_result_alone_and_in_a_batch() {
-    let (rows, k) = (6, 512);
+    // Past two row blocks and not a multiple of four: every block boundary and the tail.
+    let (rows, k) = (2 * ROW_BLOCK + 7, 512);
     let (x, a) = acts(rows, k);
     let isa = Isa::detect();
     for (dtype, format) in ALL {
