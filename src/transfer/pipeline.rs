@@ -597,12 +597,17 @@ pub fn transfer_many_observed(
     let live_tasks = states.iter().filter(|s| s.is_ok()).count();
     // A task's calls branch after the shared S and G: p_rag (the RAG variants' Φc and Φp),
     // G_t (Φts, decomposition) and C + P (a property variant's later stages, one branch per
-    // such variant); one cached prefix per branch per variant bounds them all. Twice that
-    // per variant keeps each variant's Φts alive through its decomposition, so that a
-    // rewrite (whose prompt is the Φts prompt and the findings) starts from all of it rather
-    // than from G_t's end. Entries share what they share with their origin, so the room costs
-    // little memory (see `KvCache::freeze`).
-    generator.reserve_prefix_cache(live_tasks * (2 * variants.len() + 1) + 1);
+    // such variant); one cached prefix per branch per variant bounds them all. A rewrite's
+    // prompt is its first Φts prompt and the findings, so that Φts entry must outlive the two
+    // rounds of calls between them (its decomposition's, and the next), in which every live
+    // chain stores an entry, a warmed shared prefix may be stored, and older entries are
+    // used (which makes them recent). Chains of different variants reach Φts in different
+    // rounds (direct after two stages, the property variants after five), so those rounds
+    // hold all of the batch's chains: three entries per chain per round covers them. With
+    // less, in batches of four tasks about half the first rewrites recomputed the Φts prompt
+    // from G_t's end. Entries share what they share with their origin (`KvCache::freeze`),
+    // so the room costs little memory.
+    generator.reserve_prefix_cache(live_tasks * (7 * variants.len() + 1) + 1);
     let mut calls: Vec<CallRecord> = Vec::new();
 
     loop {

@@ -15,6 +15,7 @@ use retask::eval::{
     self, EvalConfig, EvalRecord, ModelIdentity, Models, RunInfo, Selection, Shard, Summary, System,
 };
 use retask::transfer::pipeline::TransferOptions;
+use retask::transfer::stages::Stage;
 use std::path::Path;
 use std::process::Command;
 use std::sync::OnceLock;
@@ -133,6 +134,47 @@ pub fn small_run() -> &'static SmallRun {
             summary,
         }
     })
+}
+
+/// In a batch of tasks whose variants run different numbers of stages before their first Φts
+/// (direct two, property-rag five), a rewrite still starts from all of its first Φts prompt:
+/// the prefix cache's room covers the calls of every live chain in the two rounds between
+/// them. The room was once counted per variant without them, and in the full run's batches
+/// of four pairs about half the first rewrites recomputed their Φts prompt from G_t's end.
+#[test]
+fn every_rewrite_in_a_batch_starts_from_its_first_target_sequence_prompt() {
+    let run = small_run();
+    let mut rewrites = 0;
+    for record in &run.records {
+        let Some(transfer) = &record.transfer else {
+            continue;
+        };
+        let first = transfer
+            .calls
+            .iter()
+            .find(|c| c.stage == Stage::TargetSequence && c.round == 0);
+        for rewrite in transfer
+            .calls
+            .iter()
+            .filter(|c| c.stage == Stage::TargetSequence && c.round == 1 && c.computed)
+        {
+            let first = first.expect("a rewrite follows a first Φts");
+            rewrites += 1;
+            // All but the end of the user's turn and the assistant's header (a few tokens).
+            assert!(
+                rewrite.reused_prompt_tokens + 8 >= first.prompt_tokens,
+                "{}: the rewrite reused {} of {} tokens; its first Φts prompt has {}",
+                record.key.system,
+                rewrite.reused_prompt_tokens,
+                rewrite.prompt_tokens,
+                first.prompt_tokens
+            );
+        }
+    }
+    assert!(
+        rewrites > 0,
+        "SmolLM2's first plans fail here, so chains rewrite"
+    );
 }
 
 #[test]
