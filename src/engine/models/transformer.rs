@@ -394,9 +394,19 @@ fn rms_norm_in_place(x: &mut [f32], w: &[f32], eps: f32) {
     }
 }
 
+/// GELU in its tanh form, `0.5·x·(1 + tanh(u))` with `u = √(2/π)·(x + 0.044715·x³)`,
+/// computed as `x / (1 + e^(−2u))` (the same function) with our exponential: libm's `tanhf`
+/// took 7.5 % of a Gemma 3 decode on the AMD EPYC and does not vectorize, and ours gives the
+/// same bits on every machine and C library. Past `e^80` the quotient is `x·e^(−80)`, zero
+/// for any activation, so the exponent is clamped there (our `exp` is only defined to 88).
+#[inline(always)]
 fn gelu_tanh(x: f32) -> f32 {
     const SQRT_2_OVER_PI: f32 = 0.797_884_6;
-    0.5 * x * (1.0 + (SQRT_2_OVER_PI * x * (1.0 + 0.044715 * x * x)).tanh())
+    let u = SQRT_2_OVER_PI * x * (1.0 + 0.044715 * x * x);
+    let t = -2.0 * u;
+    // A comparison rather than `min`, so that NaN stays NaN.
+    let t = if t > 80.0 { 80.0 } else { t };
+    x / (1.0 + head_ops::exp(t))
 }
 
 fn silu(x: f32) -> f32 {
@@ -931,12 +941,16 @@ impl Pass<'_> {
             for r in 0..m {
                 let gv = s.gate.slice_mut(r * ffn + cols.start..r * ffn + cols.end);
                 let uv = s.up.slice(r * ffn + cols.start..r * ffn + cols.end);
-                for (g, &u) in gv.iter_mut().zip(uv) {
-                    let a = match activation {
-                        Activation::Silu => silu(*g),
-                        Activation::GeluTanh => gelu_tanh(*g),
-                    };
-                    *g = a * u;
+                // One loop per activation, so that GELU's vectorizes.
+                match activation {
+                    Activation::Silu => {
+                        gv.iter_mut().zip(uv).for_each(|(g, &u)| *g = silu(*g) * u);
+                    }
+                    Activation::GeluTanh => {
+                        gv.iter_mut()
+                            .zip(uv)
+                            .for_each(|(g, &u)| *g = gelu_tanh(*g) * u);
+                    }
                 }
                 s.ffn_act.set_cols(r, cols.clone(), gv);
             }
@@ -949,5 +963,35 @@ impl Pass<'_> {
         me.for_each_split(w.groups(), 1, 4, |g| unsafe {
             w.matmul_groups(&s.ffn_act, g, out, hidden, 0, accumulate)
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::gelu_tanh;
+
+    /// `x / (1 + e^(−2u))` is GELU's tanh form, computed in f64 here: within 2·10⁻⁵ of it
+    /// relatively (e^t magnifies `u`'s rounding by up to `|t|` ≤ 80) or 10⁻⁷ absolutely;
+    /// x far to the right, about 0 far to the left, NaN kept.
+    #[test]
+    fn gelu_is_the_tanh_form() {
+        let reference = |x: f64| {
+            let c = (2.0 / std::f64::consts::PI).sqrt();
+            0.5 * x * (1.0 + (c * (x + 0.044715 * x * x * x)).tanh())
+        };
+        let mut x = -30.0f32;
+        while x < 30.0 {
+            let (got, want) = (gelu_tanh(x) as f64, reference(x as f64));
+            let err = (got - want).abs();
+            assert!(
+                err <= 2e-5 * want.abs() || err <= 1e-7,
+                "x {x}: {got} against {want}"
+            );
+            x += 0.00731;
+        }
+        assert_eq!(gelu_tanh(0.0), 0.0);
+        assert_eq!(gelu_tanh(1e4), 1e4);
+        assert!(gelu_tanh(-1e4).abs() < 1e-30);
+        assert!(gelu_tanh(f32::NAN).is_nan());
     }
 }
