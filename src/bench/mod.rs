@@ -205,6 +205,12 @@ pub fn json_row(row: &BenchRow) -> Value {
     if let Some(c) = &r.constrained {
         value["unconstrained_chat_decode_tps"] = json!(c.unconstrained_decode_tps.mean);
         value["constrained_decode_tps"] = json!(c.constrained_decode_tps.mean);
+        if let Some(g) = &c.greedy {
+            value["greedy_constrained_decode_tps"] = json!(g.sparse_decode_tps.mean);
+            value["greedy_full_logits_decode_tps"] = json!(g.full_decode_tps.mean);
+            value["greedy_sparse_token_share"] = json!(g.sparse_token_share);
+            value["greedy_same_tokens"] = json!(g.same_tokens);
+        }
         value["mask_us_mean"] = json!(c.mask_us_mean);
         value["mask_us_p99"] = json!(c.mask_us_p99);
         value["constraint_share_of_decode"] = json!(c.constraint_share);
@@ -301,8 +307,16 @@ pub fn table(rows: &[BenchRow]) -> String {
     }
     if with_json {
         header += &format!(
-            " {:>12} {:>12} {:>9} {:>9} {:>9}",
-            "chat tg", "json tg", "mask µs", "p99 µs", "overhead"
+            " {:>12} {:>12} {:>9} {:>9} {:>9} {:>12} {:>12} {:>7} {:>7}",
+            "chat tg",
+            "json tg",
+            "mask µs",
+            "p99 µs",
+            "overhead",
+            "greedy tg",
+            "full-row tg",
+            "x",
+            "sparse"
         );
     }
     if with_floor {
@@ -345,8 +359,26 @@ pub fn table(rows: &[BenchRow]) -> String {
                 c.mask_us_p99,
                 c.constraint_share * 100.0
             );
+            match &c.greedy {
+                Some(g) => {
+                    line += &format!(
+                        " {:>12.1} {:>12.1} {:>7.2} {:>6.0}%",
+                        g.sparse_decode_tps.mean,
+                        g.full_decode_tps.mean,
+                        g.sparse_decode_tps.mean / g.full_decode_tps.mean,
+                        g.sparse_token_share * 100.0
+                    );
+                    if !g.same_tokens {
+                        line += " (TOKENS DIFFER: a bug)";
+                    }
+                }
+                None => line += &format!(" {:>12} {:>12} {:>7} {:>7}", "-", "-", "-", "-"),
+            }
         } else if with_json {
-            line += &format!(" {:>12} {:>12} {:>9} {:>9} {:>9}", "-", "-", "-", "-", "-");
+            line += &format!(
+                " {:>12} {:>12} {:>9} {:>9} {:>9} {:>12} {:>12} {:>7} {:>7}",
+                "-", "-", "-", "-", "-", "-", "-", "-", "-"
+            );
         }
         if let Some(f) = &row.floor {
             line += &format!(

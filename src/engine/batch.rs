@@ -19,7 +19,10 @@
 //!   produced its last token: no forward pass runs for a token nobody will use;
 //! - a failure of one sequence (its grammar allows no token, its options are invalid) ends that
 //!   sequence with [`Event::Failed`]; the others go on;
-//! - a finished, failed or cancelled sequence's KV cache returns to the model's prefix cache.
+//! - a finished, failed or cancelled sequence's KV cache returns to the model's prefix cache;
+//! - a greedy sequence under a grammar gets the same tokens whether or not the model computed
+//!   only the logits of the tokens its grammar allows ([`Llm::set_sparse_logits`]; a step where
+//!   a key or an enum value comes allows a few dozen of a vocabulary's 50,000–260,000).
 
 use super::constraint::TokenConstraint;
 use super::error::{EngineError, Result};
@@ -53,11 +56,14 @@ pub struct Session<'m> {
     prefill_chunk: usize,
     logits: Logits,
     allowed: Vec<bool>,
+    /// Whether sequences may ask for only their allowed tokens' logits ([`Llm::sparse_logits`]).
+    sparse_logits: bool,
 }
 
 impl<'m> Session<'m> {
     pub(crate) fn new(llm: &'m mut Llm) -> Session<'m> {
         let vocab = llm.info().vocab_size;
+        let sparse_logits = llm.sparse_logits();
         Session {
             llm,
             seqs: Vec::new(),
@@ -65,6 +71,7 @@ impl<'m> Session<'m> {
             prefill_chunk: usize::MAX,
             logits: Logits::default(),
             allowed: vec![false; vocab],
+            sparse_logits,
         }
     }
 
@@ -149,6 +156,10 @@ impl<'m> Session<'m> {
             decode_seconds: 0.0,
             constraint_seconds: 0.0,
             constraint_us: Vec::new(),
+            wanted: None,
+            look_ahead: false,
+            may_look_ahead: self.sparse_logits,
+            sparse_logit_tokens: 0,
             options,
         });
         Ok(id)
@@ -188,6 +199,7 @@ impl<'m> Session<'m> {
                 .map(|(s, &n)| SeqInput {
                     tokens: &s.pending[..n],
                     logits: n == s.pending.len(),
+                    wanted: s.wanted.as_deref().filter(|_| n == s.pending.len()),
                     cache: &mut s.cache,
                 })
                 .collect();
@@ -288,6 +300,7 @@ impl<'m> Session<'m> {
                 decode_seconds: seq.decode_seconds,
                 constraint_seconds: seq.constraint_seconds,
                 constraint_us_per_token: seq.constraint_us,
+                sparse_logit_tokens: seq.sparse_logit_tokens,
                 stop_reason,
             },
         };
@@ -334,6 +347,14 @@ struct Running {
     decode_seconds: f64,
     constraint_seconds: f64,
     constraint_us: Vec<f32>,
+    /// The tokens the grammar allows at the next position, when they are few enough that
+    /// the model computes only their logits (greedy decoding only: see [`Running::plan_next`]).
+    wanted: Option<Vec<u32>>,
+    /// Whether to ask the grammar for the next position's tokens before the forward pass.
+    look_ahead: bool,
+    /// Whether this session computes sparse logits at all.
+    may_look_ahead: bool,
+    sparse_logit_tokens: usize,
 }
 
 impl Running {
@@ -353,6 +374,9 @@ impl Running {
         }
         if self.generated.len() >= self.options.max_tokens {
             return Ok((String::new(), Some(StopReason::MaxTokens)));
+        }
+        if self.wanted.is_some() {
+            self.sparse_logit_tokens += 1;
         }
         // Ids the model has but the tokenizer does not (padded output heads) are never valid.
         for l in logits.iter_mut().skip(tokenizer.vocab_size()) {
@@ -440,11 +464,50 @@ impl Running {
             None
         };
         if stop.is_none() {
+            self.look_ahead |= new_tokens.len() > 1;
             self.pending = new_tokens;
+            self.plan_next(allowed.len());
         }
         Ok((out, stop))
     }
+
+    /// Decides which logits the next forward pass must compute for this sequence: all, or,
+    /// under greedy decoding, only the few tokens the grammar allows at the next position.
+    /// Greedy picks the best allowed token either way (the argmax of the full row, if the
+    /// grammar allows it, is the best allowed one; otherwise the loop masks and takes the best
+    /// allowed), so the output is the same bit for bit. Sampling at a temperature draws from the
+    /// full row first (see [`super::constraint`]), so it always gets the full row.
+    ///
+    /// Listing the allowed tokens costs a mask computation, which the full-row path needs only
+    /// when the sampled token is rejected, and inside free text nearly every token is allowed.
+    /// So the sequence looks ahead only after the grammar forced tokens (a structure boundary:
+    /// a key, `", "`) or while the last look-ahead found few tokens.
+    fn plan_next(&mut self, vocab: usize) {
+        self.wanted = None;
+        let greedy = self.sampler.options().temperature == 0.0;
+        let ask = greedy && self.look_ahead && self.may_look_ahead;
+        let Some(c) = self.constraint.as_mut().filter(|_| ask) else {
+            return;
+        };
+        let started = Instant::now();
+        let mut ids = Vec::new();
+        let few = c.allowed_tokens(&mut ids) && ids.len() * SPARSE_LOGITS_SHARE <= vocab;
+        self.look_ahead = few;
+        if few {
+            self.wanted = Some(ids);
+        }
+        let secs = started.elapsed().as_secs_f64();
+        self.constraint_seconds += secs;
+        if let Some(last) = self.constraint_us.last_mut() {
+            *last += (secs * 1e6) as f32;
+        }
+    }
 }
+
+/// A sequence asks for only the allowed tokens' logits when at most 1 / this share of the
+/// vocabulary is allowed: then they lie in at most a quarter of the output head's groups of
+/// 16 rows, the share at which the model computes a row sparsely (`SPARSE_HEAD_SHARE`).
+const SPARSE_LOGITS_SHARE: usize = 64;
 
 /// Finds stop strings in a growing text without rescanning it: each search starts just far
 /// enough before the new text to catch a stop string that straddles the boundary.

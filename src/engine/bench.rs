@@ -70,6 +70,22 @@ pub struct ConstrainedFigures {
     /// Share of the constrained runs' decode time spent in the constraint: the overhead
     /// figure (tokens/s above also counts grammar-forced tokens, which need no sampling).
     pub constraint_share: f64,
+    /// Greedy constrained decoding, with sparse logits (the default) and with full rows
+    /// ([`Llm::set_sparse_logits`]), measured in alternation.
+    #[serde(default)]
+    pub greedy: Option<GreedyFigures>,
+}
+
+/// Greedy decoding under the grammar, where the model may compute only the allowed tokens'
+/// logits, against the same decoding with every logit computed.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct GreedyFigures {
+    pub sparse_decode_tps: MeanSd,
+    pub full_decode_tps: MeanSd,
+    /// Share of the sampled (not forced) tokens that came from sparse logits.
+    pub sparse_token_share: f64,
+    /// Whether both ways gave the same tokens (they must).
+    pub same_tokens: bool,
 }
 
 /// The result for one model at one thread count.
@@ -260,6 +276,7 @@ fn constrained_figures(
         decode_secs += g.stats.decode_seconds;
         mask_us.extend(g.stats.constraint_us_per_token.iter().map(|&x| x as f64));
     }
+    let greedy = greedy_figures(llm, &messages, schema, config)?;
     mask_us.sort_by(f64::total_cmp);
     let p99 = mask_us
         .get(((mask_us.len() as f64 * 0.99).ceil() as usize).saturating_sub(1))
@@ -276,5 +293,51 @@ fn constrained_figures(
         } else {
             0.0
         },
+        greedy: Some(greedy),
+    })
+}
+
+fn greedy_figures(
+    llm: &mut Llm,
+    messages: &[super::chat::Message],
+    schema: &serde_json::Value,
+    config: &BenchConfig,
+) -> Result<GreedyFigures> {
+    let request = GenerateRequest::chat(
+        messages.to_vec(),
+        GenerateOptions {
+            max_tokens: config.gen_tokens,
+            sampling: SamplingOptions::greedy(),
+            json_schema: Some(schema.clone()),
+            ..GenerateOptions::default()
+        },
+    );
+    let (mut sparse, mut full) = (Vec::new(), Vec::new());
+    let (mut sparse_tokens, mut sampled) = (0, 0);
+    let mut same_tokens = true;
+    for _ in 0..config.repetitions {
+        let mut tokens = Vec::new();
+        for on in [true, false] {
+            llm.set_sparse_logits(on);
+            llm.clear_prefix_cache();
+            let g = llm.generate(&request);
+            llm.set_sparse_logits(true);
+            let g = g?;
+            if on {
+                sparse.push(g.stats.decode_tps());
+                sparse_tokens += g.stats.sparse_logit_tokens;
+                sampled += g.stats.generated_tokens - g.stats.forced_tokens;
+            } else {
+                full.push(g.stats.decode_tps());
+            }
+            tokens.push(g.tokens);
+        }
+        same_tokens &= tokens[0] == tokens[1];
+    }
+    Ok(GreedyFigures {
+        sparse_decode_tps: MeanSd::of(&sparse),
+        full_decode_tps: MeanSd::of(&full),
+        sparse_token_share: sparse_tokens as f64 / sampled.max(1) as f64,
+        same_tokens,
     })
 }

@@ -14,6 +14,13 @@ pub trait TokenConstraint {
     /// the rest. `allowed.len()` is the model's vocabulary size (which may exceed the
     /// tokenizer's; ids past the tokenizer's vocabulary are never allowed).
     fn fill_mask(&mut self, allowed: &mut [bool]);
+    /// Replaces `out` with the tokens that may be appended now, ascending, and returns `true`;
+    /// or returns `false` when the constraint cannot list them (the loop then computes every
+    /// logit and masks on rejection).
+    fn allowed_tokens(&mut self, out: &mut Vec<u32>) -> bool {
+        out.clear();
+        false
+    }
     /// Appends `token` (which was allowed) to the constrained output.
     fn commit(&mut self, token: u32) -> Result<(), ConstraintError>;
     /// Tokens the grammar forces next, if any, so the loop can append them without sampling.

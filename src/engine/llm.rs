@@ -106,6 +106,9 @@ pub struct GenerationStats {
     pub constraint_seconds: f64,
     /// Per sampled token, microseconds spent in the constraint.
     pub constraint_us_per_token: Vec<f32>,
+    /// Sampled tokens whose logits were computed only for the tokens the grammar allowed.
+    #[serde(default)]
+    pub sparse_logit_tokens: usize,
     pub stop_reason: StopReason,
 }
 
@@ -211,6 +214,8 @@ pub struct Llm {
     prefixes: Vec<CachedPrefix>,
     prefix_capacity: usize,
     clock: u64,
+    /// Whether greedy constrained decoding may compute only the allowed tokens' logits.
+    sparse_logits: bool,
 }
 
 impl Llm {
@@ -264,6 +269,7 @@ impl Llm {
             prefixes: Vec::new(),
             prefix_capacity: options.prefix_cache_entries,
             clock: 0,
+            sparse_logits: true,
         })
     }
 
@@ -303,6 +309,17 @@ impl Llm {
             }
             Prompt::Tokens(ids) => ids.clone(),
         })
+    }
+
+    /// Lets greedy decoding under a grammar compute only the logits of the tokens the grammar
+    /// allows, where they are few (on by default). The output is the same either way; off,
+    /// every step computes the full row (for measuring what it saves, and for tests).
+    pub fn set_sparse_logits(&mut self, enabled: bool) {
+        self.sparse_logits = enabled;
+    }
+
+    pub fn sparse_logits(&self) -> bool {
+        self.sparse_logits
     }
 
     /// Drops all cached prefixes.

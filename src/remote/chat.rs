@@ -392,6 +392,7 @@ impl ChatReply {
                 decode_seconds: started.elapsed().as_secs_f64(),
                 constraint_seconds: 0.0,
                 constraint_us_per_token: Vec::new(),
+                sparse_logit_tokens: 0,
                 stop_reason,
             },
         }

@@ -933,6 +933,7 @@ mod tests {
                     decode_seconds: 0.0,
                     constraint_seconds: 0.0,
                     constraint_us_per_token: vec![],
+                    sparse_logit_tokens: 0,
                     stop_reason: StopReason::ConstraintComplete,
                 },
             })

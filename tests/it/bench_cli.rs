@@ -1,24 +1,18 @@
 //! `retask bench --json` on the real model: one object per model × thread count with the
 //! measured rates and the decode ceiling of a read pass over the weights (issue 11 asks for
 //! the bandwidth floor beside the figure). Speed is not asserted, only that the figures are
-//! there and consistent.
+//! there and consistent; with `--json-schema`, that sparse logits gave the tokens full rows did.
 
 use crate::support::models::{model_path, SMOLLM2};
 use std::process::Command;
 
-#[test]
-fn bench_json_reports_rates_and_the_bandwidth_ceiling_of_decoding() {
+/// `retask bench --json` on SmolLM2 at one thread with `args`: its stdout's lines, parsed.
+fn bench_rows(args: &[&str]) -> Vec<serde_json::Value> {
     model_path(SMOLLM2);
     let out = Command::new(env!("CARGO_BIN_EXE_retask"))
         .args(["bench", "--json", "--model", SMOLLM2, "--threads", "1"])
-        .args([
-            "--prompt-tokens",
-            "16",
-            "--gen-tokens",
-            "8",
-            "--repetitions",
-            "1",
-        ])
+        .args(["--prompt-tokens", "16", "--repetitions", "1"])
+        .args(args)
         .output()
         .unwrap();
     assert!(
@@ -27,11 +21,16 @@ fn bench_json_reports_rates_and_the_bandwidth_ceiling_of_decoding() {
         String::from_utf8_lossy(&out.stderr)
     );
     let stdout = String::from_utf8(out.stdout).unwrap();
-    let rows: Vec<serde_json::Value> = stdout
+    stdout
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!(rows.len(), 1, "{stdout}");
+        .collect()
+}
+
+#[test]
+fn bench_json_reports_rates_and_the_bandwidth_ceiling_of_decoding() {
+    let rows = bench_rows(&["--gen-tokens", "8"]);
+    assert_eq!(rows.len(), 1, "{rows:?}");
     let row = &rows[0];
     assert_eq!(row["threads"], 1);
     let number = |key: &str| {
@@ -50,4 +49,22 @@ fn bench_json_reports_rates_and_the_bandwidth_ceiling_of_decoding() {
     );
     let share = number("decode_share_of_ceiling");
     assert!((share - number("decode_tps") / number("decode_ceiling_tps")).abs() < 1e-9);
+}
+
+/// `--json-schema` adds constrained decoding, and greedy constrained decoding with sparse
+/// logits against full rows (the committed primitive-plan schema the README's figure uses):
+/// both must give the same tokens, and some sampled tokens must come from sparse logits.
+#[test]
+fn bench_json_schema_compares_sparse_and_full_logits() {
+    let schema = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/benches/schemas/primitive-plan.json"
+    );
+    let rows = bench_rows(&["--gen-tokens", "64", "--json-schema", schema]);
+    let row = &rows[0];
+    assert_eq!(row["greedy_same_tokens"], true, "{row}");
+    let share = row["greedy_sparse_token_share"].as_f64().unwrap();
+    assert!(share > 0.0 && share <= 1.0, "{row}");
+    assert!(row["greedy_constrained_decode_tps"].as_f64().unwrap() > 0.0);
+    assert!(row["greedy_full_logits_decode_tps"].as_f64().unwrap() > 0.0);
 }

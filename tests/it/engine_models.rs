@@ -395,6 +395,7 @@ fn a_forward_pass_without_logits_rows_only_fills_the_cache() {
                 tokens: &tokens[..3],
                 cache: &mut cache,
                 logits: false,
+                wanted: None,
             }],
             &mut logits,
         )
@@ -407,6 +408,61 @@ fn a_forward_pass_without_logits_rows_only_fills_the_cache() {
         last_logits(&llm, &tokens),
         "a prompt in two chunks equals one pass"
     );
+}
+
+/// Rows of one pass that want only some tokens get exactly those logits of the full rows and
+/// `-inf` for the rest, beside rows computed in full.
+#[test]
+fn a_pass_computes_wanted_logits_as_in_full_rows() {
+    let llm = smollm2();
+    let prompts = ["Boil the water", "Cut the onion into", "Wash the"];
+    let tokens: Vec<Vec<u32>> = prompts
+        .iter()
+        .map(|p| llm.prompt_tokens(&Prompt::Raw((*p).into())).unwrap())
+        .collect();
+    let vocab = llm.info().vocab_size as u32;
+    // Neighbours in one group of 16 rows, a lone id, the last id; and a single token.
+    let some = [3, 4, 17, 200, 201, 5000, vocab - 1];
+    let one = [42];
+    let pass = |wanted: [Option<&[u32]>; 3]| {
+        let mut caches: Vec<_> = (0..3).map(|_| llm.model().new_cache()).collect();
+        let mut batch: Vec<SeqInput<'_>> = tokens
+            .iter()
+            .zip(caches.iter_mut())
+            .zip(wanted)
+            .map(|((t, cache), wanted)| SeqInput {
+                tokens: t,
+                cache,
+                logits: true,
+                wanted,
+            })
+            .collect();
+        let mut logits = Logits::default();
+        llm.model().forward(&mut batch, &mut logits).unwrap();
+        (0..3)
+            .map(|i| logits.row(i).unwrap().to_vec())
+            .collect::<Vec<_>>()
+    };
+    let full = pass([None, None, None]);
+    let mixed = pass([Some(&some), None, Some(&one)]);
+    assert_eq!(mixed[1], full[1], "the full row beside sparse ones");
+    for (i, ids) in [(0, &some[..]), (2, &one[..])] {
+        for (t, (&m, &f)) in mixed[i].iter().zip(&full[i]).enumerate() {
+            if ids.contains(&(t as u32)) {
+                assert_eq!(m.to_bits(), f.to_bits(), "row {i}, wanted token {t}");
+            } else {
+                assert!(
+                    m == f32::NEG_INFINITY || m.to_bits() == f.to_bits(),
+                    "row {i}, token {t}: {m} is neither -inf nor the full row's {f}"
+                );
+            }
+        }
+        let computed = mixed[i].iter().filter(|l| l.is_finite()).count();
+        assert!(
+            computed < full[i].len() / 4,
+            "row {i}: {computed} logits computed"
+        );
+    }
 }
 
 #[test]

@@ -258,6 +258,59 @@ fn ids_come_only_from_their_enum() {
     }
 }
 
+/// Greedy decoding under a grammar computes only the logits of the tokens the grammar allows
+/// where they are few: the tokens must be those of full rows, for every schema, in one batch
+/// that mixes such rows with full ones (the sampled requests always get full rows).
+#[test]
+fn sparse_logits_change_no_token() {
+    let greedy = SamplingOptions {
+        repetition_penalty: 1.2,
+        ..SamplingOptions::greedy()
+    };
+    let mut requests = Vec::new();
+    for (_, prompt, schema) in schemas() {
+        requests.push(GenerateRequest::chat(
+            chat(prompt),
+            options(Some(&schema), 0, greedy.clone()),
+        ));
+        requests.push(GenerateRequest::chat(
+            chat(prompt),
+            options(Some(&schema), 1, temperature_one()),
+        ));
+    }
+    for id in MODELS {
+        let mut llm = model(id);
+        let mut runs = Vec::new();
+        for sparse in [false, true] {
+            llm.set_sparse_logits(sparse);
+            llm.clear_prefix_cache();
+            let result = llm.generate_batch(&requests);
+            llm.set_sparse_logits(true);
+            runs.push(result.expect("generation runs"));
+        }
+        let (full, sparse) = (&runs[0], &runs[1]);
+        let mut sparse_tokens = 0;
+        for (i, (f, s)) in full.iter().zip(sparse).enumerate() {
+            assert_eq!(
+                f.tokens, s.tokens,
+                "{id}, request {i}: {} vs {}",
+                f.text, s.text
+            );
+            assert_eq!(f.stats.sparse_logit_tokens, 0, "{id}, request {i}");
+            if i % 2 == 1 {
+                assert_eq!(s.stats.sparse_logit_tokens, 0, "{id}, sampled request {i}");
+            }
+            sparse_tokens += s.stats.sparse_logit_tokens;
+        }
+        let sampled: usize = sparse
+            .iter()
+            .map(|g| g.stats.generated_tokens - g.stats.forced_tokens)
+            .sum();
+        eprintln!("{id}: {sparse_tokens} of {sampled} sampled tokens from sparse logits");
+        assert!(sparse_tokens > 0, "{id}: no step used sparse logits");
+    }
+}
+
 /// Where the unconstrained model already writes a valid document (in the layout the grammar
 /// fixes: one line, `": "` and `", "`), the constrained run must write the same text.
 ///

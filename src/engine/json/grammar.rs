@@ -126,6 +126,19 @@ impl TokenConstraint for JsonConstraint {
         }
     }
 
+    fn allowed_tokens(&mut self, out: &mut Vec<u32>) -> bool {
+        out.clear();
+        match self.matcher.compute_mask() {
+            Ok(mask) => {
+                // The bit set is walked in ascending order.
+                mask.iter_set_entries(|t| out.push(t as u32));
+                true
+            }
+            // The full-row path reports the error when it masks.
+            Err(_) => false,
+        }
+    }
+
     fn commit(&mut self, token: u32) -> Result<(), ConstraintError> {
         self.matcher
             .consume_token(token)

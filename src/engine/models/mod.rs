@@ -51,6 +51,10 @@ pub struct SeqInput<'a> {
     /// Whether to compute the logits of the last new token (a prompt fed in chunks needs
     /// them only after its last chunk).
     pub logits: bool,
+    /// The only tokens whose logits are needed (ascending ids: those a grammar allows next),
+    /// or `None` for all. The model may then leave the others at `-inf`; it computes the
+    /// wanted ones exactly as it would in a full row.
+    pub wanted: Option<&'a [u32]>,
 }
 
 impl<'a> SeqInput<'a> {
@@ -60,6 +64,7 @@ impl<'a> SeqInput<'a> {
             tokens,
             cache,
             logits: true,
+            wanted: None,
         }
     }
 }

@@ -20,7 +20,9 @@
 //!    quantization blocks);
 //! 9. down projection, added to the residual stream (or kept for the post-MLP norm).
 //!
-//! Then the final norm and the output head, only for the rows whose logits are wanted.
+//! Then the final norm and the output head, only for the rows whose logits are wanted, and
+//! for a row that wants only a few tokens (those its grammar allows), only the head's groups
+//! holding them (`HeadPlan`).
 //!
 //! Rows of every sequence in a batch go through the products together (the weights are read
 //! once per pass); attention runs per sequence against that sequence's own cache. Every row
@@ -37,6 +39,7 @@ use crate::engine::error::{EngineError, Result};
 use crate::engine::kv_cache::{KvCache, KvPrecision, KvRow, LayerShape, KEY_TILE};
 use crate::engine::quant::{ActKind, Activations, Matrix, GROUP};
 use crate::engine::threads::{self, Buf, Member};
+use std::ops::Range;
 use std::sync::Mutex;
 
 /// The MLP's gate activation.
@@ -174,11 +177,87 @@ struct Scratch {
     up: Buf<f32>,
     ffn_act: Activations,
     head_act: Activations,
+    /// Which logits the output head computes.
+    head: HeadPlan,
     /// cos and sin per (rope, row, pair).
     cos: Buf<f32>,
     sin: Buf<f32>,
     /// Per team member: a row of `hidden`, attention scores, key/value rows.
     member: Vec<Buf<f32>>,
+}
+
+/// The output head's work in a pass: full rows of logits, and rows of which a grammar allows
+/// so few tokens that only the groups holding them are computed. Constrained decoding of a
+/// large vocabulary (Gemma's 262,144 tokens, a head bigger than all its layers) spends most of
+/// a decode step there, while a JSON structure position (a key, an enum of object ids) allows
+/// a few dozen tokens.
+#[derive(Default)]
+struct HeadPlan {
+    /// Logits rows computed in full, as runs of consecutive rows.
+    dense_runs: Vec<Range<usize>>,
+    /// Logits rows computed only in their groups `sparse_groups[sparse_bounds[k]..
+    /// sparse_bounds[k + 1]]` (ascending), the rest set to `-inf`.
+    sparse_rows: Vec<usize>,
+    sparse_groups: Vec<usize>,
+    sparse_bounds: Vec<usize>,
+}
+
+/// A row is computed sparsely when it needs at most this share of the head's groups (a
+/// sparse row costs per group what a full one does, plus filling the rest with `-inf`).
+const SPARSE_HEAD_SHARE: usize = 4;
+
+impl HeadPlan {
+    /// Plans logits row `i`, which needs only the tokens `wanted` (ascending) if given, of a
+    /// head of `groups` groups.
+    fn push(&mut self, i: usize, wanted: Option<&[u32]>, groups: usize) {
+        if let Some(ids) = wanted {
+            let start = self.sparse_groups.len();
+            for &t in ids {
+                let g = t as usize / GROUP;
+                if g < groups && self.sparse_groups[start..].last() != Some(&g) {
+                    self.sparse_groups.push(g);
+                }
+            }
+            // Ids come ascending from the grammar; sort anyway, so any order is right.
+            self.sparse_groups[start..].sort_unstable();
+            let mut kept = start;
+            for j in start..self.sparse_groups.len() {
+                if kept == start || self.sparse_groups[kept - 1] != self.sparse_groups[j] {
+                    self.sparse_groups[kept] = self.sparse_groups[j];
+                    kept += 1;
+                }
+            }
+            self.sparse_groups.truncate(kept);
+            if (kept - start) * SPARSE_HEAD_SHARE <= groups {
+                if self.sparse_bounds.is_empty() {
+                    self.sparse_bounds.push(start);
+                }
+                self.sparse_rows.push(i);
+                self.sparse_bounds.push(kept);
+                return;
+            }
+            self.sparse_groups.truncate(start);
+        }
+        match self.dense_runs.last_mut() {
+            Some(run) if run.end == i => run.end += 1,
+            _ => self.dense_runs.push(i..i + 1),
+        }
+    }
+
+    fn clear(&mut self) {
+        self.dense_runs.clear();
+        self.sparse_rows.clear();
+        self.sparse_groups.clear();
+        self.sparse_bounds.clear();
+    }
+
+    /// The groups of the `k`-th sparse row that lie in `range`.
+    fn groups_in(&self, k: usize, range: &Range<usize>) -> &[usize] {
+        let all = &self.sparse_groups[self.sparse_bounds[k]..self.sparse_bounds[k + 1]];
+        let from = all.partition_point(|&g| g < range.start);
+        let to = all.partition_point(|&g| g < range.end);
+        &all[from..to]
+    }
 }
 
 /// Query rows of one sequence and head handled by one attention task.
@@ -445,8 +524,13 @@ impl CausalLm for Transformer {
         scratch.prepare(self, m, n_logits, team.threads(), max_kv);
         scratch.rows.clear();
         scratch.seqs.clear();
+        scratch.head.clear();
+        let head_groups = self.head().groups();
         let mut logit_row = 0;
         for (s, seq) in batch.iter_mut().enumerate() {
+            if seq.logits {
+                scratch.head.push(logit_row, seq.wanted, head_groups);
+            }
             seq.cache.reserve(seq.tokens.len());
             let start = seq.cache.len();
             scratch.seqs.push(SeqPlan {
@@ -614,17 +698,50 @@ impl Pass<'_> {
         let head = model.head();
         let vocab = head.rows();
         let softcap = model.hyper.final_logit_softcap;
+        let plan = &s.head;
+        let out = self.logits.0;
+        // SAFETY: a member touches only the columns of its own groups.
+        let cols_of = |i: usize, cols: Range<usize>| unsafe {
+            std::slice::from_raw_parts_mut(out.add(i * vocab + cols.start), cols.len())
+        };
+        let cap_all = |l: &mut [f32]| {
+            if let Some(cap) = softcap {
+                l.iter_mut().for_each(|l| *l = cap * (*l / cap).tanh());
+            }
+        };
         me.for_each_split(head.groups(), 1, 4, |g| unsafe {
             let cols = g.start * GROUP..(g.end * GROUP).min(vocab);
-            head.matmul_groups(&s.head_act, g, self.logits.0, vocab, 0, false);
-            if let Some(cap) = softcap {
-                for i in 0..s.head_act.rows() {
-                    let row = std::slice::from_raw_parts_mut(
-                        self.logits.0.add(i * vocab + cols.start),
-                        cols.len(),
+            if plan.sparse_rows.is_empty() {
+                head.matmul_groups(&s.head_act, g, out, vocab, 0, false);
+                (0..s.head_act.rows()).for_each(|i| cap_all(cols_of(i, cols.clone())));
+                return;
+            }
+            head.matmul_groups_of_rows(
+                &s.head_act,
+                g.clone(),
+                &plan.dense_runs,
+                out,
+                vocab,
+                0,
+                false,
+            );
+            for run in &plan.dense_runs {
+                run.clone().for_each(|i| cap_all(cols_of(i, cols.clone())));
+            }
+            for (k, &i) in plan.sparse_rows.iter().enumerate() {
+                cols_of(i, cols.clone()).fill(f32::NEG_INFINITY);
+                let row = i..i + 1;
+                for &gi in plan.groups_in(k, &g) {
+                    head.matmul_groups_of_rows(
+                        &s.head_act,
+                        gi..gi + 1,
+                        std::slice::from_ref(&row),
+                        out,
+                        vocab,
+                        0,
+                        false,
                     );
-                    // SAFETY: these columns belong to this member's groups.
-                    row.iter_mut().for_each(|l| *l = cap * (*l / cap).tanh());
+                    cap_all(cols_of(i, gi * GROUP..((gi + 1) * GROUP).min(vocab)));
                 }
             }
         });

@@ -446,6 +446,40 @@ impl Matrix {
         }
     }
 
+    /// As [`Self::matmul_groups`], for the activation rows in `runs` only: the output head
+    /// computes full logits for some sequences of a pass and a few groups for the others.
+    /// Meant for few rows (a decode step's), so the rows are not taken in blocks; each row's
+    /// result is bit-identical to what [`Self::matmul_groups`] writes for it.
+    ///
+    /// # Safety
+    /// As for [`Self::matmul_groups`], for the rows in `runs`.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn matmul_groups_of_rows(
+        &self,
+        x: &Activations,
+        groups: Range<usize>,
+        runs: &[Range<usize>],
+        out: *mut f32,
+        stride: usize,
+        first: usize,
+        accumulate: bool,
+    ) {
+        assert!(
+            x.cols == self.cols && x.has(self.act_kind()),
+            "activations of {} columns ({:?} wanted) for a matrix of {} columns",
+            x.cols,
+            self.act_kind(),
+            self.cols
+        );
+        assert!(groups.end <= self.groups && groups.start * GROUP >= first);
+        assert!(runs.iter().all(|r| r.end <= x.rows));
+        for g in groups {
+            for rows in runs {
+                self.matmul_group_rows(x, g, rows.clone(), out, stride, first, accumulate);
+            }
+        }
+    }
+
     /// One group of output rows for activation rows `rows`, four at a time.
     ///
     /// # Safety

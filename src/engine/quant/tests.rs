@@ -144,6 +144,42 @@ fn a_row_gives_the_same_result_alone_and_in_a_batch() {
 }
 
 #[test]
+fn some_rows_and_groups_give_the_bits_of_the_whole_product() {
+    // Runs of rows of every length mod 4 (the four-row kernel and the one-row tail), and
+    // single groups taken one at a time, as the output head computes a sparse row.
+    let (rows, k) = (11, 512);
+    let (_, a) = acts(rows, k);
+    let isa = Isa::detect();
+    let runs = [0..3, 4..5, 6..11];
+    for (dtype, format) in ALL {
+        let (m, _) = matrix(dtype, format, isa);
+        let n = m.rows();
+        let mut whole = vec![0f32; rows * n];
+        m.matmul(&a, &mut whole).unwrap();
+        let mut part = vec![f32::NAN; rows * n];
+        unsafe {
+            m.matmul_groups_of_rows(&a, 0..m.groups(), &runs, part.as_mut_ptr(), n, 0, false);
+            let row = 3..4;
+            for g in (0..m.groups()).rev() {
+                let rows = std::slice::from_ref(&row);
+                m.matmul_groups_of_rows(&a, g..g + 1, rows, part.as_mut_ptr(), n, 0, false);
+            }
+        }
+        for r in 0..rows {
+            let (w, p) = (&whole[r * n..(r + 1) * n], &part[r * n..(r + 1) * n]);
+            if r == 5 {
+                assert!(
+                    p.iter().all(|v| v.is_nan()),
+                    "{format:?}: row 5 was written"
+                );
+            } else {
+                assert_eq!(w, p, "{format:?} row {r}");
+            }
+        }
+    }
+}
+
+#[test]
 fn activations_are_quantized_as_ggml_does() {
     let k = 512;
     let x = values(k, 3);
