@@ -120,3 +120,95 @@ fn the_readme_quotes_the_committed_rule_baseline_figure() {
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
     assert!(readme.contains(&quoted), "README should quote {quoted}");
 }
+
+/// The newest snapshot of the full SmolLM2 run (`…-600pairs-first<N>`).
+fn full_run_snapshot() -> PathBuf {
+    runs()
+        .into_iter()
+        .filter(|d| {
+            d.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("smollm2-135m-600pairs-first"))
+        })
+        .max()
+        .expect("a committed snapshot of the full run")
+}
+
+fn python_script(args: &[&std::ffi::OsStr]) -> String {
+    let output = std::process::Command::new("python3")
+        .arg(root().join("scripts/eval-continue.py"))
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        output.status.success(),
+        "eval-continue.py {args:?}: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    String::from_utf8(output.stdout).unwrap()
+}
+
+/// `scripts/eval-continue.py` carries the full run from one machine to the next: its split
+/// gives each shard directory exactly the records of the pairs `--shard K/N` selects (so the
+/// resumed shard redoes none of them and runs no pair twice), and its snapshot of those
+/// directories gives back the committed snapshot, record for record.
+#[test]
+fn the_full_runs_snapshot_splits_into_shards_and_back() {
+    use retask::eval::{Selection, Shard};
+    let snapshot = full_run_snapshot();
+    let committed = records(&snapshot);
+    let dataset = Dataset::load_default().unwrap();
+    let work = tempfile::tempdir().unwrap();
+    let prefix = work.path().join("run");
+    python_script(&[
+        "split".as_ref(),
+        snapshot.join("results.jsonl.gz").as_os_str(),
+        prefix.as_os_str(),
+        "2".as_ref(),
+    ]);
+    let mut shard_dirs = Vec::new();
+    for k in 1..=2 {
+        let dir = work.path().join(format!("run-shard{k}of2"));
+        let selection = Selection {
+            shard: Some(format!("{k}/2").parse::<Shard>().unwrap()),
+            ..Selection::default()
+        };
+        let owned: BTreeSet<&str> = selection
+            .select(&dataset)
+            .unwrap()
+            .iter()
+            .map(|p| p.pair_id.as_str())
+            .collect();
+        let (held, torn) = retask::eval::results::read_records(&dir.join("results.jsonl")).unwrap();
+        assert!(torn.is_none());
+        assert!(!held.is_empty(), "shard {k} got no records");
+        for r in &held {
+            assert!(
+                owned.contains(r.key.pair_id.as_str()),
+                "shard {k} got {:?}, a pair of the other shard",
+                r.key
+            );
+        }
+        let expected = committed
+            .iter()
+            .filter(|r| owned.contains(r.key.pair_id.as_str()))
+            .count();
+        assert_eq!(held.len(), expected, "shard {k}");
+        shard_dirs.push(dir);
+    }
+    let out = work.path().join("snapshot");
+    let run_json = snapshot.join("run.json");
+    let mut args: Vec<&std::ffi::OsStr> =
+        vec!["snapshot".as_ref(), out.as_os_str(), run_json.as_os_str()];
+    args.extend(shard_dirs.iter().map(|d| d.as_os_str()));
+    python_script(&args);
+    let (mut again, _) = retask::eval::results::read_records(&out.join("results.jsonl")).unwrap();
+    let mut committed = committed;
+    again.sort_by(|a, b| a.key.cmp(&b.key));
+    committed.sort_by(|a, b| a.key.cmp(&b.key));
+    assert_eq!(again.len(), committed.len());
+    assert!(again == committed, "the snapshot of the split differs");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    assert_eq!(run["pairs"].as_u64().unwrap() as usize * 6, committed.len());
+}
