@@ -395,8 +395,12 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
     }
     let labels = Some(args.labels.as_path()).filter(|p| Path::new(p).exists());
     let summary = eval::write_summary(&args.out, &info, labels)?;
+    let replayed = match outcome.replayed_calls {
+        0 => String::new(),
+        n => format!(", {n} model calls of an interrupted batch answered from its calls.jsonl"),
+    };
     eprintln!(
-        "{} records ({} resumed, {} made) in {:.0} s; wrote {}",
+        "{} records ({} resumed, {} made{replayed}) in {:.0} s; wrote {}",
         outcome.resumed + outcome.made,
         outcome.resumed,
         outcome.made,

@@ -20,6 +20,7 @@
 pub mod activity;
 pub mod baseline;
 pub mod error;
+pub mod journal;
 pub mod judge;
 pub mod labels;
 pub mod plot;

@@ -2,7 +2,9 @@
 //! the records `results.jsonl` already has, run the missing systems on batches of pairs
 //! through [`crate::transfer::pipeline::transfer_many`] (every variant of every pair of a
 //! batch advances together, the engine decodes alike calls in one batched pass, and calls the
-//! variants share are made once per pair), judge each result, and append it durably.
+//! variants share are made once per pair), judge each result, and append it durably. The
+//! model calls of the batch in flight go through [`crate::eval::journal`], so a run killed
+//! mid-batch resumes the batch without computing its finished calls again.
 //!
 //! For `direct`, which predicts no core activity, the feasibility filter and the H2 accuracy
 //! use a separately inferred C, as in the paper: the no-RAG Φc answer of the same pair
@@ -15,6 +17,7 @@ use crate::engine::TextGenerator;
 use crate::eval::activity::judge_activity;
 use crate::eval::baseline;
 use crate::eval::error::EvalError;
+use crate::eval::journal::{CallJournal, JournaledGenerator};
 use crate::eval::judge::{failed_verdict, Judge};
 use crate::eval::procedure::{self, ProcedureCase};
 use crate::eval::record::{
@@ -178,6 +181,8 @@ pub struct RunOutcome {
     pub selected_pairs: usize,
     /// Records found in `results.jsonl` already.
     pub resumed: usize,
+    /// Model calls answered from `calls.jsonl`: the work an interrupted batch had done.
+    pub replayed_calls: usize,
     /// Records made by this run.
     pub made: usize,
     pub wall_seconds: f64,
@@ -296,6 +301,7 @@ pub fn run(
     }
 
     // The LLM variants, batch by batch over the pairs that miss any.
+    let mut replayed_calls = 0;
     if let Some((generator, identity)) = models.generator.as_mut() {
         let missing: Vec<usize> = (0..pairs.len())
             .filter(|&i| {
@@ -304,14 +310,16 @@ pub fn run(
                     .any(|&s| !results.contains(&key(pairs[i], s, identity, config)))
             })
             .collect();
+        let mut journal = CallJournal::open(&config.out, &identity.sha256)?;
         for chunk in missing.chunks(config.batch_pairs.max(1)) {
             let chunk_pairs: Vec<&EvalPair> = chunk.iter().map(|&i| pairs[i]).collect();
+            let mut journaled = JournaledGenerator::new(&mut **generator, &mut journal);
             let records =
                 run_batch(
                     dataset,
                     &judge,
                     config,
-                    &mut **generator,
+                    &mut journaled,
                     identity,
                     models.databases,
                     models.judge.as_mut().map(
@@ -321,6 +329,7 @@ pub fn run(
                     &llm_systems,
                     &results,
                 )?;
+            journaled.finish()?;
             for record in records {
                 if results.contains(&record.key) {
                     continue;
@@ -330,11 +339,15 @@ pub fn run(
                 results.append(record)?;
                 progress(state);
             }
+            // The batch's records are durable: its calls are no longer needed.
+            journal.clear()?;
         }
+        replayed_calls = journal.replayed;
     }
     Ok(RunOutcome {
         selected_pairs: pairs.len(),
         resumed,
+        replayed_calls,
         made: state.made,
         wall_seconds: started.elapsed().as_secs_f64(),
     })

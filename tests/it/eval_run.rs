@@ -1,7 +1,8 @@
 //! A real small evaluation (SmolLM2; a plain and a retrieval variant and the rule baseline, on
 //! three pairs that fall in the three inclusion ranges; real retrieval databases): summary
-//! tables, figure and summary.json agree with results.jsonl; a run killed with SIGKILL and
-//! resumed gives the same records as an uninterrupted one; shards merged equal one run.
+//! tables, figure and summary.json agree with results.jsonl; a run killed with SIGKILL in the
+//! middle of a batch and resumed answers that batch's finished calls from calls.jsonl and gives
+//! the same records as an uninterrupted one; shards merged equal one run.
 //!
 //! The run is kept small because CI runs it on two cores: each LLM record is a whole transfer
 //! (about ten model calls). The report's browser test (`report_run`) reads the same run.
@@ -295,32 +296,55 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    // Kill it once the first LLM record is on disk (the baseline's come first, at once).
+    // Kill it in the middle of its second batch: once the first pair's LLM records are on
+    // disk (the baseline's come first, at once) and the second pair's first calls are in
+    // calls.jsonl, which the first pair's batch left empty.
+    let calls = Path::new(&out).join(retask::eval::journal::CALLS_FILE);
     let deadline = Instant::now() + Duration::from_secs(1200);
-    loop {
+    let llm_lines_at_kill = loop {
         let llm_lines = std::fs::read_to_string(&results)
             .unwrap_or_default()
             .lines()
             .filter(|l| !l.contains("\"rule-baseline\""))
             .count();
-        if llm_lines > 0 || Instant::now() > deadline {
-            break;
+        let journaled = std::fs::read_to_string(&calls)
+            .unwrap_or_default()
+            .lines()
+            .count();
+        if (llm_lines > 0 && journaled >= 2) || Instant::now() > deadline {
+            break llm_lines;
         }
         if let Some(status) = child.try_wait().unwrap() {
             panic!("the run ended before it could be killed: {status}");
         }
         std::thread::sleep(Duration::from_millis(100));
-    }
+    };
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let (partial, _) = read_records(&results).unwrap();
     assert!(partial.len() < run.records.len(), "killed before the end");
-    let status = Command::new(env!("CARGO_BIN_EXE_retask"))
+    assert!(
+        llm_lines_at_kill > 0,
+        "killed after the first pair's records"
+    );
+    let resumed_run = Command::new(env!("CARGO_BIN_EXE_retask"))
         .args(args)
-        .stdout(std::process::Stdio::null())
-        .status()
+        .output()
         .unwrap();
-    assert!(status.success());
+    let stderr = String::from_utf8_lossy(&resumed_run.stderr);
+    assert!(resumed_run.status.success(), "{stderr}");
+    // The interrupted batch's calls were answered from calls.jsonl, not computed again.
+    let replayed: usize = stderr
+        .split_once(" model calls of an interrupted batch")
+        .and_then(|(before, _)| before.rsplit(", ").next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no replayed calls reported: {stderr}"));
+    assert!(replayed >= 2, "{replayed} calls replayed: {stderr}");
+    assert_eq!(
+        std::fs::metadata(&calls).unwrap().len(),
+        0,
+        "calls.jsonl is emptied once every batch's records are in"
+    );
     let (mut resumed, torn) = read_records(&results).unwrap();
     assert!(torn.is_none());
     resumed.sort_by(|a, b| a.key.cmp(&b.key));
