@@ -104,7 +104,8 @@ fn restore_e(stem: &str) -> String {
 /// both known, "heat the frying pan" mentions only `frying pan`. Returned longest first, then
 /// in the order of `names`, without repeats.
 pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
-    let said: Vec<String> = words(text).iter().map(|w| noun_lemma(w)).collect();
+    let raw = words(text);
+    let said: Vec<String> = raw.iter().map(|w| noun_lemma(w)).collect();
     let mut by_length: Vec<(&'a str, Vec<String>)> = names
         .iter()
         .map(|n| {
@@ -116,7 +117,8 @@ pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
         .filter(|(_, w)| !w.is_empty())
         .collect();
     by_length.sort_by_key(|(_, w)| std::cmp::Reverse(w.len()));
-    let mut taken = vec![false; said.len()];
+    // A modal verb is no object: "you can use the bowl" names no can.
+    let mut taken: Vec<bool> = (0..said.len()).map(|i| is_modal_can(&raw, i)).collect();
     let mut found: Vec<&'a str> = Vec::new();
     for (name, name_words) in &by_length {
         let k = name_words.len();
@@ -136,6 +138,45 @@ pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
         }
     }
     found
+}
+
+/// Words after which "can" is the container: "a can", "the empty can", "two cans".
+const BEFORE_THE_NOUN: [&str; 22] = [
+    "a", "an", "the", "this", "each", "every", "one", "two", "three", "some", "any", "no", "my",
+    "your", "its", "their", "our", "his", "her", "empty", "open", "opened",
+];
+
+/// Words after which "can" is the verb: "you can", "which can", "that can".
+const BEFORE_THE_VERB: [&str; 11] = [
+    "i", "you", "we", "they", "he", "she", "it", "who", "which", "that", "what",
+];
+
+/// Words after the container "can": "a can of beans", "the trash can in the corner", a text
+/// that ends with it. After the verb comes a verb or an adverb ("can be", "can use", "can't",
+/// "can only").
+const AFTER_THE_NOUN: [&str; 20] = [
+    "of", "opener", "lid", "and", "or", "with", "in", "on", "into", "onto", "to", "from", "for",
+    "at", "by", "under", "near", "beside", "then", "until",
+];
+
+/// True when word `i` of `words` is the verb "can" (modal), not the container. The words of
+/// step texts written by a model: "which can be used", "you can add", "the bowl can be
+/// washed" (the verb) against "open the can", "a can of beans", "put the peel in the trash
+/// can" (the object). The plural is always the object.
+fn is_modal_can(words: &[String], i: usize) -> bool {
+    if words[i] != "can" {
+        return false;
+    }
+    let before = i.checked_sub(1).map(|j| words[j].as_str());
+    let after = words.get(i + 1).map(String::as_str);
+    if before.is_some_and(|w| BEFORE_THE_NOUN.contains(&w) || w.chars().all(|c| c.is_ascii_digit()))
+    {
+        return false;
+    }
+    if before.is_some_and(|w| BEFORE_THE_VERB.contains(&w)) {
+        return true;
+    }
+    !after.is_none_or(|w| AFTER_THE_NOUN.contains(&w))
 }
 
 /// True when `name` is `other` or `other` ends with it as whole words (`pan` heads `frying
@@ -196,6 +237,22 @@ mod tests {
         );
         assert_eq!(mentions("Heat oil in a pan", &names), ["pan", "oil"]);
         assert!(mentions("Spoil nothing", &names).is_empty());
+        // The modal verb is no can; the container is.
+        let names = ["can", "bowl", "can opener"];
+        assert_eq!(mentions("You can use the bowl", &names), ["bowl"]);
+        assert!(mentions("It can't be done; which can be eaten", &names).is_empty());
+        assert_eq!(mentions("Open the can of beans", &names), ["can"]);
+        assert_eq!(mentions("Rinse two cans", &names), ["can"]);
+        assert_eq!(mentions("Pour 1 can of milk", &names), ["can"]);
+        assert_eq!(mentions("Use the can opener", &names), ["can opener"]);
+        assert_eq!(mentions("Empty a can", &names), ["can"]);
+        assert_eq!(mentions("dispose mango peel in trash can", &names), ["can"]);
+        assert_eq!(
+            mentions("Put the peel in the trash can and wash", &names),
+            ["can"]
+        );
+        assert!(mentions("The bowl can be washed", &names) == ["bowl"]);
+        assert!(mentions("so that you can", &names).is_empty());
         assert!(heads("pan", "frying pan"));
         assert!(!heads("frying pan", "pan"));
         assert!(!heads("pan", "saucepan"));
