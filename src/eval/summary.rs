@@ -600,7 +600,15 @@ impl Summary {
                 .filter_map(|&s| rate(s))
                 .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
             if let Some(best) = best {
-                if base > best {
+                if base == 0.0 && best == 0.0 {
+                    // No floor to be near: "too easy" would say the opposite of the numbers.
+                    notes.push(
+                        "Nothing succeeds under filter (a), neither an LLM variant nor the no-LLM \
+                         rule baseline: these pairs separate no system; the criteria pass rates \
+                         below say where each one fails."
+                            .to_owned(),
+                    );
+                } else if base > best {
                     notes.push(format!(
                         "The no-LLM rule baseline succeeds on {base:.1}% of the filter-(a) pairs, \
                          above every LLM variant (best {best:.1}%): the model's transfers do \

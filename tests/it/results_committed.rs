@@ -212,3 +212,29 @@ fn the_full_runs_snapshot_splits_into_shards_and_back() {
         serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
     assert_eq!(run["pairs"].as_u64().unwrap() as usize * 6, committed.len());
 }
+
+/// Where nothing succeeds, the summary says so instead of calling the pairs too easy (the
+/// baseline "within 10 points" of 0 %): the committed 12-pair SmolLM2 run cut to the pairs
+/// the baseline fails.
+#[test]
+fn a_summary_where_nothing_succeeds_says_so() {
+    let dir = root().join("results/runs/smollm2-135m-12pairs");
+    let all = records(&dir);
+    let failed: BTreeSet<String> = all
+        .iter()
+        .filter(|r| r.key.system == System::RuleBaseline && !r.verdict.success)
+        .map(|r| r.key.pair_id.clone())
+        .collect();
+    let kept: Vec<EvalRecord> = all
+        .into_iter()
+        .filter(|r| failed.contains(&r.key.pair_id))
+        .collect();
+    assert!(
+        kept.iter().all(|r| !r.verdict.success),
+        "no success is left"
+    );
+    let summary = Summary::compute(&kept, summary(&dir).run);
+    let notes = summary.notes.join("\n");
+    assert!(notes.contains("Nothing succeeds"), "{notes}");
+    assert!(!notes.contains("too easy"), "{notes}");
+}
