@@ -512,6 +512,49 @@ mod avx2 {
         r0: usize,
     ) -> [[f32; GROUP]; R] {
         let nb = x.cols / 32;
+        let mut acc = [[_mm256_setzero_ps(); R]; 2];
+        // Why two loop orders: with one activation row (a decode step) the group's halves are
+        // taken block by block, so each cache line is read once while both halves' arithmetic
+        // overlaps its arrival (half by half, the first pass waited on memory with half the
+        // work and the second computed with none). With four rows, both halves' accumulators
+        // and weights would not fit the 16 registers, so each half runs on its own. Each lane
+        // sums its blocks in the same order either way: the bits are the same.
+        if R == 1 {
+            for b in 0..nb {
+                for (h, acc) in acc.iter_mut().enumerate() {
+                    legacy_block::<F, R>(group, meta_bytes, x, r0, b, h, acc);
+                }
+            }
+        } else {
+            for (h, acc) in acc.iter_mut().enumerate() {
+                for b in 0..nb {
+                    legacy_block::<F, R>(group, meta_bytes, x, r0, b, h, acc);
+                }
+            }
+        }
+        let mut out = [[0f32; GROUP]; R];
+        for (h, acc) in acc.iter().enumerate() {
+            for (o, a) in out.iter_mut().zip(acc) {
+                _mm256_storeu_ps(o.as_mut_ptr().add(8 * h), *a);
+            }
+        }
+        out
+    }
+
+    /// One 32-column block `b` of half `h` (eight of the group's sixteen rows) of
+    /// [`legacy`], added into that half's accumulators.
+    #[inline]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn legacy_block<const F: u8, const R: usize>(
+        group: &[u8],
+        meta_bytes: usize,
+        x: &Activations,
+        r0: usize,
+        b: usize,
+        h: usize,
+        acc: &mut [__m256; R],
+    ) {
+        let nb = x.cols / 32;
         let (mb, vb) = match F {
             f::Q4_0 => (32, 256),
             f::Q4_1 => (64, 256),
@@ -523,91 +566,78 @@ mod avx2 {
         let g = group.as_ptr();
         let (q8, xd, xs, xsum) = (x.q8.ptr(), x.q8_d.ptr(), x.q8_s.ptr(), x.q8_sum.ptr());
         let low = _mm256_set1_epi8(0x0F);
-        let mut out = [[0f32; GROUP]; R];
-        for h in 0..2 {
-            let mut acc = [_mm256_setzero_ps(); R];
-            for b in 0..nb {
-                let meta = g.add(b * mb);
-                let vals = g.add(meta_bytes + b * vb + 32 * h);
-                if h == 0 && F != f::Q8_0 {
-                    let ahead = vals.wrapping_add(PREFETCH_AHEAD);
-                    let mut l = 0;
-                    while l < vb {
-                        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(l) as *const i8);
-                        l += 64;
-                    }
-                }
-                let dw = halfs(meta.add(16 * h));
-                let mw = if has_min {
-                    halfs(meta.add(32 + 16 * h))
-                } else {
-                    _mm256_setzero_ps()
-                };
-                let mut w = [_mm256_setzero_si256(); 8];
-                if F == f::Q8_0 {
-                    for (k, w) in w.iter_mut().enumerate() {
-                        *w = load(vals.add(64 * k));
-                    }
-                } else {
-                    let qs = if F == f::Q5_0 || F == f::Q5_1 {
-                        vals.add(64)
-                    } else {
-                        vals
-                    };
-                    for j in 0..4 {
-                        let v = load(qs.add(64 * j));
-                        w[j] = _mm256_and_si256(v, low);
-                        w[4 + j] = _mm256_and_si256(_mm256_srli_epi16(v, 4), low);
-                    }
-                    if F == f::Q5_0 || F == f::Q5_1 {
-                        let hb = load(vals);
-                        for j in 0..4 {
-                            w[j] = _mm256_or_si256(w[j], high_bit(hb, 2 * j as u32));
-                            w[4 + j] = _mm256_or_si256(w[4 + j], high_bit(hb, 2 * j as u32 + 1));
-                        }
-                    }
-                }
-                for (r, acc) in acc.iter_mut().enumerate() {
-                    let xb = (r0 + r) * nb + b;
-                    let xq = q8.add(xb * 32);
-                    let mut isum = if F == f::Q8_0 {
-                        let ones = _mm256_set1_epi16(1);
-                        let mut s = _mm256_setzero_si256();
-                        for wk in w.iter().enumerate() {
-                            let (k, wk) = (wk.0, *wk.1);
-                            let xv = _mm256_sign_epi8(bcast(xq.add(4 * k)), wk);
-                            let aw = _mm256_sign_epi8(wk, wk);
-                            s = _mm256_add_epi32(
-                                s,
-                                _mm256_madd_epi16(_mm256_maddubs_epi16(aw, xv), ones),
-                            );
-                        }
-                        s
-                    } else if F == f::Q5_0 || F == f::Q5_1 {
-                        dot_run::<8, 31>(&w, xq)
-                    } else {
-                        dot_run::<8, 15>(&w, xq)
-                    };
-                    let offset = match F {
-                        f::Q4_0 => 8,
-                        f::Q5_0 => 16,
-                        _ => 0,
-                    };
-                    if offset != 0 {
-                        isum = _mm256_sub_epi32(isum, _mm256_set1_epi32(offset * *xsum.add(xb)));
-                    }
-                    let dd = _mm256_mul_ps(dw, _mm256_set1_ps(*xd.add(xb)));
-                    *acc = _mm256_fmadd_ps(_mm256_cvtepi32_ps(isum), dd, *acc);
-                    if has_min {
-                        *acc = _mm256_fmadd_ps(mw, _mm256_set1_ps(*xs.add(xb)), *acc);
-                    }
-                }
-            }
-            for (o, a) in out.iter_mut().zip(acc) {
-                _mm256_storeu_ps(o.as_mut_ptr().add(8 * h), a);
+        let meta = g.add(b * mb);
+        let vals = g.add(meta_bytes + b * vb + 32 * h);
+        if h == 0 && F != f::Q8_0 {
+            let ahead = vals.wrapping_add(PREFETCH_AHEAD);
+            let mut l = 0;
+            while l < vb {
+                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(l) as *const i8);
+                l += 64;
             }
         }
-        out
+        let dw = halfs(meta.add(16 * h));
+        let mw = if has_min {
+            halfs(meta.add(32 + 16 * h))
+        } else {
+            _mm256_setzero_ps()
+        };
+        let mut w = [_mm256_setzero_si256(); 8];
+        if F == f::Q8_0 {
+            for (k, w) in w.iter_mut().enumerate() {
+                *w = load(vals.add(64 * k));
+            }
+        } else {
+            let qs = if F == f::Q5_0 || F == f::Q5_1 {
+                vals.add(64)
+            } else {
+                vals
+            };
+            for j in 0..4 {
+                let v = load(qs.add(64 * j));
+                w[j] = _mm256_and_si256(v, low);
+                w[4 + j] = _mm256_and_si256(_mm256_srli_epi16(v, 4), low);
+            }
+            if F == f::Q5_0 || F == f::Q5_1 {
+                let hb = load(vals);
+                for j in 0..4 {
+                    w[j] = _mm256_or_si256(w[j], high_bit(hb, 2 * j as u32));
+                    w[4 + j] = _mm256_or_si256(w[4 + j], high_bit(hb, 2 * j as u32 + 1));
+                }
+            }
+        }
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let xb = (r0 + r) * nb + b;
+            let xq = q8.add(xb * 32);
+            let mut isum = if F == f::Q8_0 {
+                let ones = _mm256_set1_epi16(1);
+                let mut s = _mm256_setzero_si256();
+                for wk in w.iter().enumerate() {
+                    let (k, wk) = (wk.0, *wk.1);
+                    let xv = _mm256_sign_epi8(bcast(xq.add(4 * k)), wk);
+                    let aw = _mm256_sign_epi8(wk, wk);
+                    s = _mm256_add_epi32(s, _mm256_madd_epi16(_mm256_maddubs_epi16(aw, xv), ones));
+                }
+                s
+            } else if F == f::Q5_0 || F == f::Q5_1 {
+                dot_run::<8, 31>(&w, xq)
+            } else {
+                dot_run::<8, 15>(&w, xq)
+            };
+            let offset = match F {
+                f::Q4_0 => 8,
+                f::Q5_0 => 16,
+                _ => 0,
+            };
+            if offset != 0 {
+                isum = _mm256_sub_epi32(isum, _mm256_set1_epi32(offset * *xsum.add(xb)));
+            }
+            let dd = _mm256_mul_ps(dw, _mm256_set1_ps(*xd.add(xb)));
+            *acc = _mm256_fmadd_ps(_mm256_cvtepi32_ps(isum), dd, *acc);
+            if has_min {
+                *acc = _mm256_fmadd_ps(mw, _mm256_set1_ps(*xs.add(xb)), *acc);
+            }
+        }
     }
 
     #[target_feature(enable = "avx2,fma,f16c")]
