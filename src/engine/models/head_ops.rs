@@ -28,7 +28,7 @@ pub fn tile_scores<const Q: usize>(qs: &[&[f32]; Q], tile: &[f32], out: &mut [[f
     let dims = qs.first().map_or(0, |q| q.len());
     assert!(qs.iter().all(|q| q.len() == dims) && tile.len() >= dims * KEY_TILE);
     #[cfg(target_arch = "x86_64")]
-    if reads_f16() {
+    if avx512() {
         // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
         unsafe { x86_512::tile_scores::<f32, Q>(qs, tile, out) };
         return;
@@ -36,7 +36,7 @@ pub fn tile_scores<const Q: usize>(qs: &[&[f32]; Q], tile: &[f32], out: &mut [[f
     #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
     {
         // SAFETY: the feature is enabled at compile time; the lengths were checked above.
-        unsafe { x86::tile_scores(qs, tile, out) }
+        unsafe { x86::tile_scores::<f32, Q>(qs, tile, out) }
     }
     #[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
     {
@@ -44,10 +44,22 @@ pub fn tile_scores<const Q: usize>(qs: &[&[f32]; Q], tile: &[f32], out: &mut [[f
     }
 }
 
-/// Whether the kernels read f16 cache tiles as they are (AVX-512: converted in registers as
-/// loaded) rather than from an f32 copy the caller makes once per tile ([`f16_to_f32`]).
+/// Whether the kernels read f16 cache tiles as they are (AVX-512, or AVX2 with F16C:
+/// converted in registers as loaded) rather than from an f32 copy the caller makes once per
+/// tile ([`f16_to_f32`]). The conversion is exact, so either way gives the same bits.
 pub fn reads_f16() -> bool {
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "fma",
+        target_feature = "f16c"
+    ))]
+    {
+        true
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        not(all(target_feature = "fma", target_feature = "f16c"))
+    ))]
     {
         use crate::engine::quant::Isa;
         Isa::detect() >= Isa::Avx512
@@ -56,6 +68,13 @@ pub fn reads_f16() -> bool {
     {
         false
     }
+}
+
+/// Whether the AVX-512 kernels run (the CPU has AVX-512 F).
+#[cfg(target_arch = "x86_64")]
+fn avx512() -> bool {
+    use crate::engine::quant::Isa;
+    Isa::detect() >= Isa::Avx512
 }
 
 /// [`tile_scores`] of a tile as the cache holds it. An f16 tile where [`reads_f16`] is false
@@ -72,14 +91,30 @@ pub fn tile_scores_of<const Q: usize>(
             let dims = qs.first().map_or(0, |q| q.len());
             assert!(qs.iter().all(|q| q.len() == dims) && t.len() >= dims * KEY_TILE);
             #[cfg(target_arch = "x86_64")]
-            if reads_f16() {
+            if avx512() {
                 // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
                 unsafe { x86_512::tile_scores::<f16, Q>(qs, t, out) };
                 return;
             }
-            let mut f = vec![0f32; t.len()];
-            f16_to_f32(t, &mut f);
-            tile_scores(qs, &f, out)
+            #[cfg(all(
+                target_arch = "x86_64",
+                target_feature = "fma",
+                target_feature = "f16c"
+            ))]
+            // SAFETY: the features are enabled at compile time; the lengths were checked above.
+            unsafe {
+                x86::tile_scores::<f16, Q>(qs, t, out)
+            }
+            #[cfg(not(all(
+                target_arch = "x86_64",
+                target_feature = "fma",
+                target_feature = "f16c"
+            )))]
+            {
+                let mut f = vec![0f32; t.len()];
+                f16_to_f32(t, &mut f);
+                tile_scores(qs, &f, out)
+            }
         }
     }
 }
@@ -98,11 +133,25 @@ pub fn weighted_rows_of<const Q: usize>(
             assert!(outs.iter().all(|o| o.len() == d) && probs.iter().all(|p| p.len() == n));
             assert!(r.len() >= n * d);
             #[cfg(target_arch = "x86_64")]
-            if reads_f16() {
+            if avx512() {
                 // SAFETY: the CPU has AVX-512 F; the lengths were checked above.
                 unsafe { x86_512::weighted_rows_many::<f16, Q>(outs, probs, r) };
                 return;
             }
+            #[cfg(all(
+                target_arch = "x86_64",
+                target_feature = "fma",
+                target_feature = "f16c"
+            ))]
+            // SAFETY: the features are enabled at compile time; the lengths were checked above.
+            unsafe {
+                x86::weighted_rows_many::<f16, Q>(outs, probs, r)
+            }
+            #[cfg(not(all(
+                target_arch = "x86_64",
+                target_feature = "fma",
+                target_feature = "f16c"
+            )))]
             for (out, p) in outs.iter_mut().zip(probs) {
                 weighted_rows_f16(out, p, r);
             }
@@ -232,7 +281,16 @@ pub fn weighted_rows(out: &mut [f32], probs: &[f32], rows: &[f32]) {
     }
 }
 
-/// [`weighted_rows`] of f16 rows.
+/// [`weighted_rows`] of f16 rows: where F16C is missing, [`weighted_rows_of`]'s f16 path; the
+/// tests check the others against it.
+#[cfg_attr(
+    all(
+        target_arch = "x86_64",
+        target_feature = "f16c",
+        target_feature = "fma"
+    ),
+    allow(dead_code)
+)]
 pub fn weighted_rows_f16(out: &mut [f32], probs: &[f32], rows: &[f16]) {
     let d = out.len();
     assert!(rows.len() >= probs.len() * d);
@@ -243,7 +301,7 @@ pub fn weighted_rows_f16(out: &mut [f32], probs: &[f32], rows: &[f16]) {
     ))]
     {
         // SAFETY: the features are enabled at compile time; the length was checked above.
-        unsafe { x86::weighted_rows_f16(out, probs, rows) }
+        unsafe { x86::weighted_rows_many::<f16, 1>(&mut [out], &[probs], rows) }
     }
     #[cfg(not(all(
         target_arch = "x86_64",
@@ -297,7 +355,7 @@ pub fn weighted_rows_many<const Q: usize>(
     #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
     {
         // SAFETY: the feature is enabled at compile time; the lengths were checked above.
-        unsafe { x86::weighted_rows_many(outs, probs, rows) }
+        unsafe { x86::weighted_rows_many::<f32, Q>(outs, probs, rows) }
     }
     #[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
     {
@@ -489,8 +547,20 @@ mod x86_512 {
 
 #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
 mod x86 {
+    use super::x86_512::Elem;
     use super::{f16, KEY_TILE};
     use std::arch::x86_64::*;
+
+    /// Eight elements at `p` as f32 (exact): f32 as they are, f16 converted as loaded.
+    #[inline]
+    unsafe fn load8e<T: Elem>(p: *const T) -> __m256 {
+        #[cfg(target_feature = "f16c")]
+        if T::HALF {
+            return _mm256_cvtph_ps(_mm_loadu_si128(p as *const __m128i));
+        }
+        debug_assert!(!T::HALF, "f16 rows need F16C");
+        _mm256_loadu_ps(p as *const f32)
+    }
 
     const _: () = assert!(KEY_TILE == 16, "two 8-lane registers per tile row");
 
@@ -516,11 +586,12 @@ mod x86 {
         }
     }
 
-    /// Safety: every query has the same length `n` and `tile` holds `n * KEY_TILE` values.
+    /// Safety: every query has the same length `n` and `tile` holds `n * KEY_TILE` values;
+    /// f16 tiles need F16C.
     #[inline]
-    pub unsafe fn tile_scores<const Q: usize>(
+    pub unsafe fn tile_scores<T: Elem, const Q: usize>(
         qs: &[&[f32]; Q],
-        tile: &[f32],
+        tile: &[T],
         out: &mut [[f32; KEY_TILE]; Q],
     ) {
         let dims = qs.first().map_or(0, |q| q.len());
@@ -528,8 +599,8 @@ mod x86 {
         let mut hi = [_mm256_setzero_ps(); Q];
         let t = tile.as_ptr();
         for d in 0..dims {
-            let k_lo = _mm256_loadu_ps(t.add(d * KEY_TILE));
-            let k_hi = _mm256_loadu_ps(t.add(d * KEY_TILE + 8));
+            let k_lo = load8e(t.add(d * KEY_TILE));
+            let k_hi = load8e(t.add(d * KEY_TILE + 8));
             for q in 0..Q {
                 let x = _mm256_set1_ps(*qs[q].get_unchecked(d));
                 lo[q] = _mm256_fmadd_ps(x, k_lo, lo[q]);
@@ -542,56 +613,15 @@ mod x86 {
         }
     }
 
-    /// Safety: `rows` holds `probs.len()` rows of `out.len()` values.
-    #[cfg(target_feature = "f16c")]
-    pub unsafe fn weighted_rows_f16(out: &mut [f32], probs: &[f32], rows: &[f16]) {
-        let d = out.len();
-        let (po, pr) = (out.as_mut_ptr(), rows.as_ptr());
-        // Slabs of 64 outputs stay in eight registers across all the rows.
-        let mut at = 0;
-        while at + 64 <= d {
-            let mut acc = [_mm256_setzero_ps(); 8];
-            for (j, a) in acc.iter_mut().enumerate() {
-                *a = _mm256_loadu_ps(po.add(at + 8 * j));
-            }
-            for (k, &p) in probs.iter().enumerate() {
-                let pv = _mm256_set1_ps(p);
-                let row = pr.add(k * d + at);
-                for (j, a) in acc.iter_mut().enumerate() {
-                    *a = _mm256_fmadd_ps(pv, load8(row.add(8 * j)), *a);
-                }
-            }
-            for (j, a) in acc.iter().enumerate() {
-                _mm256_storeu_ps(po.add(at + 8 * j), *a);
-            }
-            at += 64;
-        }
-        while at + 8 <= d {
-            let mut a = _mm256_loadu_ps(po.add(at));
-            for (k, &p) in probs.iter().enumerate() {
-                a = _mm256_fmadd_ps(_mm256_set1_ps(p), load8(pr.add(k * d + at)), a);
-            }
-            _mm256_storeu_ps(po.add(at), a);
-            at += 8;
-        }
-        for i in at..d {
-            let mut o = out[i];
-            for (k, &p) in probs.iter().enumerate() {
-                o = p.mul_add(rows[k * d + i].to_f32(), o);
-            }
-            out[i] = o;
-        }
-    }
-
     /// Slabs of 16 outputs per query (two registers each, eight for four queries) held across
     /// the rows, then slabs of 8, then single elements.
     ///
     /// Safety: every output has `d` values, every probability slice `n`, `rows` at least
-    /// `n · d` values.
-    pub unsafe fn weighted_rows_many<const Q: usize>(
+    /// `n · d` values; f16 rows need F16C.
+    pub unsafe fn weighted_rows_many<T: Elem, const Q: usize>(
         outs: &mut [&mut [f32]; Q],
         probs: &[&[f32]; Q],
-        rows: &[f32],
+        rows: &[T],
     ) {
         let d = outs[0].len();
         let n = probs[0].len();
@@ -607,7 +637,7 @@ mod x86 {
             }
             for k in 0..n {
                 let row = pr.add(k * d + at);
-                let (v0, v1) = (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)));
+                let (v0, v1) = (load8e(row), load8e(row.add(8)));
                 for q in 0..Q {
                     let p = _mm256_set1_ps(*pp[q].add(k));
                     acc[q][0] = _mm256_fmadd_ps(p, v0, acc[q][0]);
@@ -626,7 +656,7 @@ mod x86 {
                 acc[q] = _mm256_loadu_ps(po[q].add(at));
             }
             for k in 0..n {
-                let v = _mm256_loadu_ps(pr.add(k * d + at));
+                let v = load8e(pr.add(k * d + at));
                 for q in 0..Q {
                     acc[q] = _mm256_fmadd_ps(_mm256_set1_ps(*pp[q].add(k)), v, acc[q]);
                 }
