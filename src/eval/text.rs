@@ -140,11 +140,17 @@ pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
     found
 }
 
-/// Words after which "can" is the container: "a can", "the empty can", "two cans".
-const BEFORE_THE_NOUN: [&str; 22] = [
-    "a", "an", "the", "this", "each", "every", "one", "two", "three", "some", "any", "no", "my",
-    "your", "its", "their", "our", "his", "her", "empty", "open", "opened",
+/// Words after which "can" is the container: "a can", "the empty can", "two cans". Not
+/// "this", which goes either way ("this can of beans", "this can be done"): the next word
+/// decides.
+const BEFORE_THE_NOUN: [&str; 21] = [
+    "a", "an", "the", "each", "every", "one", "two", "three", "some", "any", "no", "my", "your",
+    "its", "their", "our", "his", "her", "empty", "open", "opened",
 ];
+
+/// Words after which "can" is the verb whatever comes before it: no noun phrase goes on
+/// "the can be" or "each can not".
+const ONLY_AFTER_THE_VERB: [&str; 2] = ["be", "not"];
 
 /// Words after which "can" is the verb: "you can", "which can", "that can".
 const BEFORE_THE_VERB: [&str; 11] = [
@@ -169,6 +175,9 @@ fn is_modal_can(words: &[String], i: usize) -> bool {
     }
     let before = i.checked_sub(1).map(|j| words[j].as_str());
     let after = words.get(i + 1).map(String::as_str);
+    if after.is_some_and(|w| ONLY_AFTER_THE_VERB.contains(&w)) {
+        return true;
+    }
     if before.is_some_and(|w| BEFORE_THE_NOUN.contains(&w) || w.chars().all(|c| c.is_ascii_digit()))
     {
         return false;
@@ -253,6 +262,11 @@ mod tests {
         );
         assert!(mentions("The bowl can be washed", &names) == ["bowl"]);
         assert!(mentions("so that you can", &names).is_empty());
+        // "this" goes either way; "be" and "not" follow only the verb.
+        assert!(mentions("add spices to recipe 'This can be done", &names).is_empty());
+        assert!(mentions("each can be rinsed", &names).is_empty());
+        assert_eq!(mentions("open this can of beans", &names), ["can"]);
+        assert_eq!(mentions("rinse this can", &names), ["can"]);
         assert!(heads("pan", "frying pan"));
         assert!(!heads("frying pan", "pan"));
         assert!(!heads("pan", "saucepan"));
