@@ -7,10 +7,18 @@ For each pair: the source video's goal, S, the target kitchen G_t (every object 
 place and state), then each system's performed steps with their object ids, and the
 executor's first failure. The record's `verdict` is never printed, so a labeller following
 results/labels/GUIDELINE.md can read a transfer before seeing what the judge said. Each
-system's block starts with the record's key as one JSON line, ready to paste into a label.
+system's block starts with one JSON line, ready to paste into a label: the record's key and the
+fingerprint of the S_t shown (`sequence_sha256`, as `retask` computes it: another build's run
+of the same key may write another S_t, which the label then does not describe).
+
+    scripts/label-view.py RUN_DIR/results.jsonl --stamp LABELS.jsonl
+
+adds the fingerprint of the run's record to each label of LABELS.jsonl that has none (for
+labels written from that run before labels carried one) and rewrites the file.
 """
 
 import argparse
+import hashlib
 import json
 import os
 import subprocess
@@ -50,8 +58,43 @@ def executor_line(execution):
     return f"executable ({len(steps)} steps)"
 
 
+def fingerprint(record):
+    """sha256 of the record's S_t, one `decision \\t text \\t objects \\n` line per step
+    (retask::eval::labels::sequence_fingerprint)."""
+    if record.get("baseline"):
+        steps = record["baseline"]["steps"]
+    elif record.get("transfer"):
+        steps = record["transfer"]["target_sequence"]["steps"]
+    else:
+        return None
+    text = "".join(f'{s["decision"]}\t{s["text"]}\t{",".join(s["objects"])}\n' for s in steps)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def key_line(record):
+    line = {"key": record["key"]}
+    if fingerprint(record):
+        line["sequence_sha256"] = fingerprint(record)
+    return json.dumps(line, separators=(",", ":"))
+
+
+def stamp(results, labels_path):
+    by_key = {json.dumps(r["key"], sort_keys=True): r for r in read_jsonl(results)}
+    labels = read_jsonl(labels_path)
+    stamped = 0
+    for label in labels:
+        record = by_key.get(json.dumps(label["key"], sort_keys=True))
+        if record is not None and "sequence_sha256" not in label and fingerprint(record):
+            label["sequence_sha256"] = fingerprint(record)
+            stamped += 1
+    with open(labels_path, "w", encoding="utf-8") as f:
+        for label in labels:
+            f.write(json.dumps(label, ensure_ascii=False) + "\n")
+    print(f"{labels_path}: {stamped} of {len(labels)} labels stamped", file=sys.stderr)
+
+
 def system_lines(record):
-    out = [json.dumps(record["key"], separators=(",", ":"))]
+    out = [key_line(record)]
     if record.get("error"):
         out.append(f'  ERROR: {record["error"]}')
         return out
@@ -82,7 +125,12 @@ def main():
     parser.add_argument("--pair", action="append", default=[])
     parser.add_argument("--retask", default=os.environ.get("RETASK_BIN", "retask"),
                         help="the retask binary that prints a pair's task (default: $RETASK_BIN, else retask)")
+    parser.add_argument("--stamp", type=Path, metavar="LABELS",
+                        help="add the fingerprints of this run's records to LABELS.jsonl and exit")
     args = parser.parse_args()
+    if args.stamp:
+        stamp(args.results, args.stamp)
+        return
 
     records = read_jsonl(args.results)
     goals = {r["video_id"]: r["goal_description"] for r in read_jsonl(args.data / "records.jsonl")}

@@ -43,21 +43,23 @@ impl RequiredRole {
         lexicon: &Lexicon,
         knowledge: &SubstitutionKnowledge,
     ) -> Vec<&'a str> {
-        let classes: Vec<_> = self
-            .acceptable
-            .iter()
-            .filter_map(|id| knowledge.class(id))
-            .collect();
         scene
             .nodes
             .iter()
-            .filter(|node| {
-                lexicon
-                    .class_path(&node.name)
-                    .is_some_and(|path| classes.iter().any(|c| c.admits(path)))
-            })
+            .filter(|node| self.admits(&node.name, lexicon, knowledge))
             .map(|node| node.name.as_str())
             .collect()
+    }
+
+    /// Whether an object of this name can fill the role: its lexicon class is one of the
+    /// acceptable functional classes.
+    pub fn admits(&self, name: &str, lexicon: &Lexicon, knowledge: &SubstitutionKnowledge) -> bool {
+        lexicon.class_path(name).is_some_and(|path| {
+            self.acceptable
+                .iter()
+                .filter_map(|id| knowledge.class(id))
+                .any(|c| c.admits(path))
+        })
     }
 }
 

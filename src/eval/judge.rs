@@ -3,12 +3,20 @@
 //!
 //! - **grounded** — every object S_t uses exists in G_t or is made by an earlier step: each
 //!   performed step's object ids are G_t ids or products made by it or an earlier step, and
-//!   every object its *text* names (a lexicon or source-scene name, as whole words, plurals
-//!   allowed, longest first) is a G_t object, or the head of one (`pan` for `frying pan`), or a
-//!   product made so far. Φts's schema makes the ids right by construction; the text is where a
+//!   every object its *text* names (a lexicon or source-scene name or a surface form of the
+//!   object vocabulary, as whole words, plurals allowed, longest first) is a G_t object, or the
+//!   head of one (`pan` for `frying pan`), or a product made so far; a surface form counts
+//!   when the canonical name it stands for does ("green pepper" is the bell pepper, "gas
+//!   cooker" the stove: hand labels failed copies that kept "Cut green pepper." in a kitchen
+//!   with no pepper, which a lexicon-only reading let through). Φts's schema makes the ids right by construction; the text is where a
 //!   model still writes "fry the steak in the pan" into a kitchen without pan or steak.
-//! - **roles** — every required role of the task ([`crate::data::requirements`]) is filled, in
-//!   S_t, by an object its acceptable functional classes admit. An object is used by S_t when a
+//! - **roles** — every required role of the task ([`crate::data::requirements`]) that S itself
+//!   performs is filled, in S_t, by an object its acceptable functional classes admit. S
+//!   performs a role when S, copied into its own scene G, uses an object of G the role admits
+//!   (read as below): the requirements list a video's objects, and copying S verbatim into a
+//!   kitchen holding all its portable objects failed roles in 59 of the 76 feasible pairs at inclusion
+//!   1.0 (a chopping video's bowl that no step touches; the oil of "Fry dough"), where hand
+//!   labels accepted such copies. An object is used by S_t when a
 //!   performed step lists its id, its text names it or a shorter form of its name (`pan` for
 //!   `frying pan`, `oil` for `olive oil`), or the step's verb needs what the object affords: a
 //!   cook verb uses G_t's heat sources, wash and fill its water, cut its cutting tools (the
@@ -38,8 +46,14 @@ use std::collections::{BTreeMap, BTreeSet};
 /// The judge of one dataset: its lexicon, substitution knowledge and requirements.
 pub struct Judge<'a> {
     dataset: &'a Dataset,
-    /// Every object name a step text may mention: the lexicon's names.
+    /// Every object name a step text may mention: the lexicon's names and the object
+    /// vocabulary's surface forms.
     vocabulary: Vec<&'a str>,
+    /// Surface forms of the object vocabulary (`green pepper`, `gas cooker`, `frypan`) and the
+    /// canonical names they stand for (`bell pepper`, `stove`, `frying pan`), the ones the
+    /// scene graphs use. Generic concepts (`vegetables`) are left out: they name no object;
+    /// so are one-word forms that are verbs.
+    aliases: BTreeMap<&'a str, Vec<&'a str>>,
 }
 
 impl<'a> Judge<'a> {
@@ -50,12 +64,41 @@ impl<'a> Judge<'a> {
             .iter()
             .map(|e| e.name.as_str())
             .collect();
+        let mut aliases: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+        for concept in dataset.vocabulary.objects.iter().filter(|c| !c.generic) {
+            // A one-word surface form that is also a verb ("fries", "fry" for french fries)
+            // would read "Fry the potatoes" as naming fries.
+            let verb_like = |a: &str| words(a).len() == 1 && action_of(a).is_some();
+            for alias in concept
+                .aliases
+                .iter()
+                .filter(|a| **a != concept.name && !verb_like(a))
+            {
+                aliases
+                    .entry(alias.as_str())
+                    .or_default()
+                    .push(&concept.name);
+            }
+        }
+        vocabulary.extend(aliases.keys().copied());
         vocabulary.sort_unstable();
         vocabulary.dedup();
         Judge {
             dataset,
             vocabulary,
+            aliases,
         }
+    }
+
+    /// The names a mention may stand for: itself, and the canonical names it is a surface form
+    /// of. "Cut green pepper" names the bell pepper; a kitchen without one lacks it.
+    fn readings<'b>(&'b self, mention: &'b str) -> impl Iterator<Item = &'b str> + 'b {
+        std::iter::once(mention).chain(
+            self.aliases
+                .get(mention)
+                .into_iter()
+                .flat_map(|names| names.iter().copied()),
+        )
     }
 
     pub fn dataset(&self) -> &'a Dataset {
@@ -100,13 +143,15 @@ impl<'a> Judge<'a> {
                 .filter_map(|id| target.node(id).map(|n| n.name.as_str()))
                 .collect();
             for name in mentions(&step.text, &vocabulary) {
-                let in_target = target.nodes.iter().any(|n| heads(name, &n.name));
-                let is_product = made
-                    .iter()
-                    .filter_map(|id| product_names.get(*id))
-                    .any(|p| heads(name, p) || heads(p, name));
-                let is_listed = listed.iter().any(|n| heads(name, n));
-                if !(in_target || is_product || is_listed) {
+                let present = |name: &str| {
+                    target.nodes.iter().any(|n| heads(name, &n.name))
+                        || made
+                            .iter()
+                            .filter_map(|id| product_names.get(*id))
+                            .any(|p| heads(name, p) || heads(p, name))
+                        || listed.iter().any(|n| heads(name, n))
+                };
+                if !self.readings(name).any(present) {
                     problems.push(format!(
                         "step {} (\"{}\") names `{name}`, which G_t does not have",
                         k + 1,
@@ -140,8 +185,10 @@ impl<'a> Judge<'a> {
                 }
             }
             for name in mentions(&step.text, &vocabulary) {
-                for node in target.nodes.iter().filter(|n| heads(name, &n.name)) {
-                    used.insert(node.name.clone());
+                for reading in self.readings(name) {
+                    for node in target.nodes.iter().filter(|n| heads(reading, &n.name)) {
+                        used.insert(node.name.clone());
+                    }
                 }
             }
             for word in words(&step.text) {
@@ -173,12 +220,41 @@ impl<'a> Judge<'a> {
             .is_some_and(|path| path.starts_with("ingredient/seasoning/"))
     }
 
-    /// Roles: see the module docs.
+    /// The roles S itself performs in G: those with an admitted object of G that S uses, read
+    /// as S_t is read ([`Judge::used_objects`] of S copied into its own scene, with the object
+    /// ids the rule baseline finds by name). The requirements name a video's objects (its bowl,
+    /// its oil); a role whose object S never touches is not part of the procedure S_t must
+    /// follow.
+    pub fn roles_performed_by_source(
+        &self,
+        requirements: &TaskRequirements,
+        source_sequence: &[String],
+        source: &Scene,
+    ) -> BTreeSet<String> {
+        let identity =
+            crate::eval::baseline::transfer(source_sequence, source, source, &self.dataset.lexicon);
+        let used = self.used_objects(source, &identity);
+        requirements
+            .roles
+            .iter()
+            .filter(|role| {
+                source.nodes.iter().any(|n| {
+                    used.contains(&n.name)
+                        && role.admits(&n.name, &self.dataset.lexicon, &self.dataset.substitutions)
+                })
+            })
+            .map(|role| role.role.clone())
+            .collect()
+    }
+
+    /// Roles: see the module docs. `performed` names the roles S performs
+    /// ([`Judge::roles_performed_by_source`]): only those are required.
     pub fn roles(
         &self,
         requirements: &TaskRequirements,
         pair: &EvalPair,
         used: &BTreeSet<String>,
+        performed: &BTreeSet<String>,
     ) -> RolesVerdict {
         let roles: Vec<RoleFill> = requirements
             .roles
@@ -197,11 +273,12 @@ impl<'a> Judge<'a> {
                     role: role.role.clone(),
                     filled_by: candidates.iter().find(|c| used.contains(*c)).cloned(),
                     candidates,
+                    required: performed.contains(&role.role),
                 }
             })
             .collect();
         RolesVerdict {
-            pass: roles.iter().all(|r| r.filled_by.is_some()),
+            pass: roles.iter().all(|r| !r.required || r.filled_by.is_some()),
             roles,
         }
     }
@@ -226,6 +303,7 @@ impl<'a> Judge<'a> {
         &self,
         pair: &EvalPair,
         requirements: &TaskRequirements,
+        source_sequence: &[String],
         source: &Scene,
         target: &Scene,
         sequence: &TargetSequence,
@@ -234,7 +312,8 @@ impl<'a> Judge<'a> {
     ) -> Verdict {
         let grounded = self.grounded(source, target, sequence, product_names);
         let used = self.used_objects(target, sequence);
-        let roles = self.roles(requirements, pair, &used);
+        let performed = self.roles_performed_by_source(requirements, source_sequence, source);
+        let roles = self.roles(requirements, pair, &used, &performed);
         let executable = execution.map(Judge::executable);
         let success = grounded.pass && roles.pass && executable.as_ref().is_none_or(|e| e.pass);
         Verdict {

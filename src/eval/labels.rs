@@ -27,6 +27,59 @@ pub struct HandLabel {
     pub failed: String,
     /// One sentence: why.
     pub reason: String,
+    /// The fingerprint ([`sequence_fingerprint`]) of the S_t the labeller read. A key names a
+    /// pair, system, model, seed and prompt, not a build: another build's run of the same key
+    /// can write another S_t (greedy decoding flips at near-ties), which this label does not
+    /// describe, so it counts only for records with this S_t. Labels without one count for
+    /// any record of their key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence_sha256: Option<String>,
+}
+
+/// sha256 (hex) of a record's S_t (the baseline's steps, or the transfer's target sequence),
+/// one line per step, dropped ones included: `decision \t text \t object,object \n`. `None`
+/// when the record has no S_t. `scripts/label-view.py` prints the same for each record it
+/// shows.
+pub fn sequence_fingerprint(record: &EvalRecord) -> Option<String> {
+    use sha2::{Digest, Sha256};
+    let sequence = match (&record.baseline, &record.transfer) {
+        (Some(sequence), _) => sequence,
+        (None, Some(result)) => &result.target_sequence,
+        (None, None) => return None,
+    };
+    let mut hash = Sha256::new();
+    for step in &sequence.steps {
+        let decision = serde_json::to_value(step.decision).expect("decisions serialize");
+        hash.update(decision.as_str().unwrap_or_default().as_bytes());
+        hash.update(b"\t");
+        hash.update(step.text.as_bytes());
+        hash.update(b"\t");
+        hash.update(step.objects.join(",").as_bytes());
+        hash.update(b"\n");
+    }
+    Some(hash.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// The record a label describes: the one of its key, if its S_t is the one labelled.
+fn labelled<'r>(
+    by_key: &BTreeMap<&RecordKey, &'r EvalRecord>,
+    label: &HandLabel,
+) -> Option<&'r EvalRecord> {
+    let record = *by_key.get(&label.key)?;
+    match &label.sequence_sha256 {
+        Some(read) => (sequence_fingerprint(record).as_ref() == Some(read)).then_some(record),
+        None => Some(record),
+    }
+}
+
+/// Labels whose key names a record of `records` with another S_t than the one labelled: left
+/// out of [`agreement`] and [`disagreements`].
+pub fn labels_of_other_texts(records: &[EvalRecord], labels: &[HandLabel]) -> usize {
+    let by_key: BTreeMap<&RecordKey, &EvalRecord> = records.iter().map(|r| (&r.key, r)).collect();
+    labels
+        .iter()
+        .filter(|l| by_key.contains_key(&l.key) && labelled(&by_key, l).is_none())
+        .count()
 }
 
 /// Reads every label file (`*.jsonl`) in `dir`; a missing directory has none.
@@ -81,7 +134,7 @@ pub fn agreement(
     let by_key: BTreeMap<&RecordKey, &EvalRecord> = records.iter().map(|r| (&r.key, r)).collect();
     let mut confusion = [0usize; 4];
     for label in labels {
-        let Some(judged) = by_key.get(&label.key).and_then(|r| verdict(r)) else {
+        let Some(judged) = labelled(&by_key, label).and_then(&verdict) else {
             continue;
         };
         let cell = match (judged, label.success) {
@@ -109,7 +162,7 @@ pub fn disagreements(records: &[EvalRecord], labels: &[HandLabel]) -> Vec<Disagr
     labels
         .iter()
         .filter_map(|label| {
-            let record = by_key.get(&label.key)?;
+            let record = labelled(&by_key, label)?;
             let rule_success = record.verdict.rule_success();
             if rule_success == label.success {
                 return None;

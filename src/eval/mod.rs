@@ -231,6 +231,7 @@ pub fn write_summary(
         let labels = labels::read_labels(labels_dir)?;
         summary.agreement = labels::agreements(&records, &labels);
         summary.disagreements = labels::disagreements(&records, &labels);
+        summary.labels_of_other_texts = labels::labels_of_other_texts(&records, &labels);
     }
     write_file(
         &dir.join(RUN_FILE),

@@ -151,9 +151,23 @@ pub struct RoleFill {
     pub filled_by: Option<String>,
     /// The target objects that could have filled it.
     pub candidates: Vec<String>,
+    /// Whether S_t must fill it: S itself performs the role in G (an object of G that the
+    /// role admits is used by S, by the same reading as S_t's). A role the source procedure
+    /// never performs (the bowl of a video whose steps only slice) is listed, not required.
+    /// Records judged before this field existed required every role.
+    #[serde(default = "required_by_default", skip_serializing_if = "is_required")]
+    pub required: bool,
 }
 
-/// The roles criterion: every required role filled by an acceptable object.
+fn required_by_default() -> bool {
+    true
+}
+
+fn is_required(required: &bool) -> bool {
+    *required
+}
+
+/// The roles criterion: every required role (one S performs) filled by an acceptable object.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct RolesVerdict {
     pub pass: bool,
@@ -161,11 +175,11 @@ pub struct RolesVerdict {
 }
 
 impl RolesVerdict {
-    /// The roles no object fills, in requirement order.
+    /// The required roles no object fills, in requirement order.
     pub fn unfilled(&self) -> Vec<&str> {
         self.roles
             .iter()
-            .filter(|r| r.filled_by.is_none())
+            .filter(|r| r.required && r.filled_by.is_none())
             .map(|r| r.role.as_str())
             .collect()
     }

@@ -395,6 +395,7 @@ fn baseline_record(
     let verdict = judge.judge(
         pair,
         requirements,
+        &task.source_sequence,
         &task.source_scene,
         &task.target_scene,
         &sequence,
@@ -439,6 +440,7 @@ pub fn rejudge(
     let mut verdict = judge.judge(
         pair,
         requirements,
+        &task.source_sequence,
         &task.source_scene,
         &task.target_scene,
         sequence,
@@ -717,6 +719,7 @@ fn run_batch(
                     record.verdict = judge.judge(
                         pair,
                         requirements,
+                        &task.source_sequence,
                         &task.source_scene,
                         &task.target_scene,
                         &result.target_sequence,

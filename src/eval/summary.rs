@@ -359,6 +359,10 @@ pub struct Summary {
     /// Labelled records where the rule judge's success differs from the label's.
     #[serde(default)]
     pub disagreements: Vec<Disagreement>,
+    /// Labels whose key names a record of this run with another S_t than the one labelled
+    /// (another build's text), left out of the agreement.
+    #[serde(default)]
+    pub labels_of_other_texts: usize,
     pub usage: Usage,
     /// Warnings a reader must see (a baseline near the LLM variants, few records).
     pub notes: Vec<String>,
@@ -576,6 +580,7 @@ impl Summary {
             curves,
             agreement: Vec::new(),
             disagreements: Vec::new(),
+            labels_of_other_texts: 0,
             usage,
             notes: Vec::new(),
         };
@@ -862,6 +867,14 @@ impl Summary {
                     a.confusion[3]
                 );
             }
+        }
+        if self.labels_of_other_texts > 0 {
+            let _ = writeln!(
+                md,
+                "\n{} more labels have the key of a record of this run but were written for \
+                 another S_t (another build's run of the same pair and prompt): left out.",
+                self.labels_of_other_texts
+            );
         }
         if !self.disagreements.is_empty() {
             let _ = writeln!(

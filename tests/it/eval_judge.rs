@@ -117,6 +117,7 @@ fn verdict(
     judge.judge(
         pair,
         requirements,
+        &task.source_sequence,
         &task.source_scene,
         &task.target_scene,
         sequence,
@@ -381,4 +382,94 @@ fn the_rule_baseline_keeps_substitutes_and_drops_what_it_cannot_place() {
         .unwrap();
     assert_eq!(squid.decision, Decision::Drop);
     assert!(squid.text.is_empty() && squid.objects.is_empty());
+}
+
+/// "Chopping vegetables" (S: cut a green pepper, slice fenugreek and spinach, prepare a
+/// cucumber). Its requirements also list the video's bowl and peeler, which no step of S
+/// touches.
+const CHOPPING: &str = "77362fa3-e23a-4942-bd53-7d58b23b979b";
+
+fn dataset_pair(id: &str) -> (EvalPair, TransferTask) {
+    let pair = dataset().pair(id).expect("pair exists").clone();
+    let task = TransferTask::from_eval_pair(dataset(), &pair).expect("a valid task");
+    (pair, task)
+}
+
+/// Only the roles S performs are required: S copied into a kitchen holding every vegetable and
+/// a knife passes roles although no step uses a bowl (hand labels accepted such copies, the
+/// judge that required every listed role did not); leaving out every cut fails on the cutting
+/// tool, which S's cuts do use.
+#[test]
+fn roles_require_only_what_the_source_procedure_performs() {
+    let (pair, task) = dataset_pair(&format!("{CHOPPING}@100"));
+    let judge = Judge::new(dataset());
+    let requirements = judge.requirements(&pair).unwrap();
+    let performed =
+        judge.roles_performed_by_source(requirements, &task.source_sequence, &task.source_scene);
+    assert!(performed.contains("cutting_tool"), "{performed:?}");
+    assert!(performed.contains("vegetables"), "{performed:?}");
+    assert!(!performed.contains("container"), "{performed:?}");
+
+    let copy = baseline::transfer(
+        &task.source_sequence,
+        &task.source_scene,
+        &task.target_scene,
+        &dataset().lexicon,
+    );
+    let v = verdict(&pair, &task, &copy);
+    assert!(v.roles.pass, "{:?}", v.roles.roles);
+    let container = v
+        .roles
+        .roles
+        .iter()
+        .find(|r| r.role == "container")
+        .unwrap();
+    assert!(!container.required && container.filled_by.is_none());
+
+    let no_cuts = TargetSequence {
+        steps: vec![step(
+            "Put the cucumber on the counter",
+            &["cucumber", "counter"],
+        )],
+    };
+    let v = verdict(&pair, &task, &no_cuts);
+    assert!(!v.roles.pass);
+    assert!(
+        v.roles.unfilled().contains(&"cutting_tool"),
+        "{:?}",
+        v.roles
+    );
+    assert!(!v.roles.unfilled().contains(&"container"), "{:?}", v.roles);
+}
+
+/// A step text is read with the object vocabulary's surface forms: "green pepper" is the bell
+/// pepper, so "Cut green pepper." is grounded in a kitchen with a bell pepper and not in one
+/// without (the lexicon alone has no "green pepper", and let the step through).
+#[test]
+fn grounded_reads_surface_forms_as_the_objects_they_name() {
+    let cut = TargetSequence {
+        steps: vec![step("Cut green pepper.", &[])],
+    };
+    let (with_pepper, task) = dataset_pair(&format!("{CHOPPING}@100"));
+    assert!(task
+        .target_scene
+        .nodes
+        .iter()
+        .any(|n| n.name == "bell pepper"));
+    let v = verdict(&with_pepper, &task, &cut);
+    assert!(v.grounded.pass, "{:?}", v.grounded.problems);
+
+    let (without, task) = dataset_pair(&format!("{CHOPPING}@040"));
+    assert!(task
+        .target_scene
+        .nodes
+        .iter()
+        .all(|n| !n.name.contains("pepper")));
+    let v = verdict(&without, &task, &cut);
+    assert!(!v.grounded.pass);
+    assert!(
+        v.grounded.problems[0].contains("green pepper"),
+        "{:?}",
+        v.grounded.problems
+    );
 }

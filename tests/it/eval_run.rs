@@ -486,12 +486,13 @@ fn a_torn_last_line_is_cut_off_and_redone() {
 }
 
 /// The agreement plumbing, on the baseline (no model): labels that contradict the judge on
-/// three records give accuracy 9/12 and list exactly those three, a label of another prompt
-/// version is ignored, and a malformed label file is named. (These labels test the counting,
+/// three records give accuracy 8/11 and list exactly those three, a label of another prompt
+/// version and one written for another S_t of its key are left out (the latter counted in the
+/// summary), and a malformed label file is named. (These labels test the counting,
 /// not the judge: the judge's agreement with labels made by reading is in results/.)
 #[test]
 fn hand_labels_give_the_judges_agreement_and_list_the_disagreements() {
-    use retask::eval::labels::HandLabel;
+    use retask::eval::labels::{sequence_fingerprint, HandLabel};
     let dir = tempfile::tempdir().unwrap();
     let outcome = baseline_run(dir.path(), 12, None);
     let info = run_info(
@@ -513,11 +514,19 @@ fn hand_labels_give_the_judges_agreement_and_list_the_disagreements() {
             },
             failed: "procedure".into(),
             reason: format!("label {i}"),
+            // Half the labels carry the fingerprint of the S_t they were written for.
+            sequence_sha256: (i % 2 == 0).then(|| sequence_fingerprint(r).unwrap()),
         })
         .collect();
     let mut stale = labels[5].clone();
     stale.key.prompt_hash = "an older prompt version".into();
     labels.push(stale);
+    // A label written for another S_t of the same key (another build's run) is left out.
+    let mut other_text = labels[7].clone();
+    other_text.key = records[7].key.clone();
+    other_text.success = !records[7].verdict.success;
+    other_text.sequence_sha256 = Some("0".repeat(64));
+    labels[7] = other_text;
     let labels_dir = tempfile::tempdir().unwrap();
     let lines: Vec<String> = labels
         .iter()
@@ -527,9 +536,13 @@ fn hand_labels_give_the_judges_agreement_and_list_the_disagreements() {
 
     let summary = eval::write_summary(dir.path(), &info, Some(labels_dir.path())).unwrap();
     let rule = &summary.agreement[0];
-    assert_eq!(rule.n, 12, "the stale label is not counted");
-    assert!((rule.accuracy - 9.0 / 12.0).abs() < 1e-12, "{rule:?}");
-    assert_eq!(rule.confusion.iter().sum::<usize>(), 12);
+    assert_eq!(
+        rule.n, 11,
+        "neither the stale label nor the one of another S_t is counted"
+    );
+    assert!((rule.accuracy - 8.0 / 11.0).abs() < 1e-12, "{rule:?}");
+    assert_eq!(rule.confusion.iter().sum::<usize>(), 11);
+    assert_eq!(summary.labels_of_other_texts, 1);
     let listed: Vec<&str> = summary
         .disagreements
         .iter()
@@ -547,6 +560,7 @@ fn hand_labels_give_the_judges_agreement_and_list_the_disagreements() {
         "{md}"
     );
     assert!(md.contains(&records[0].key.pair_id), "{md}");
+    assert!(md.contains("1 more labels have the key"), "{md}");
 
     std::fs::write(labels_dir.path().join("bad.jsonl"), "{\"key\": 3}\n").unwrap();
     let err = eval::write_summary(dir.path(), &info, Some(labels_dir.path()))

@@ -8,7 +8,9 @@
 use flate2::read::GzDecoder;
 use retask::data::Dataset;
 use retask::eval::judge::Judge;
-use retask::eval::labels::{agreements, read_labels, HandLabel};
+use retask::eval::labels::{
+    agreements, labels_of_other_texts, read_labels, sequence_fingerprint, HandLabel,
+};
 use retask::eval::runner::rejudge;
 use retask::eval::summary::Filter;
 use retask::eval::{EvalRecord, RecordKey, Summary, System};
@@ -64,6 +66,12 @@ fn every_hand_label_names_a_committed_record_and_the_summaries_report_their_agre
         assert_eq!(committed.records, records.len(), "{}", dir.display());
         let recomputed = agreements(&records, &labels);
         assert_eq!(committed.agreement, recomputed, "{}", dir.display());
+        assert_eq!(
+            committed.labels_of_other_texts,
+            labels_of_other_texts(&records, &labels),
+            "{}",
+            dir.display()
+        );
     }
     let orphans: Vec<&RecordKey> = labels
         .iter()
@@ -76,6 +84,32 @@ fn every_hand_label_names_a_committed_record_and_the_summaries_report_their_agre
     );
     let distinct: BTreeSet<&RecordKey> = labels.iter().map(|l| &l.key).collect();
     assert_eq!(distinct.len(), labels.len(), "a record labelled twice");
+}
+
+/// Each committed label names the S_t it was written for (`sequence_sha256`, stamped by
+/// `scripts/label-view.py`), and some committed record of its key has that S_t by this
+/// build's fingerprint: the script and `sequence_fingerprint` agree, and no label describes a
+/// text no committed run holds.
+#[test]
+fn every_hand_label_is_tied_to_the_committed_s_t_it_was_written_for() {
+    let mut fingerprints: BTreeSet<(RecordKey, String)> = BTreeSet::new();
+    for dir in runs() {
+        for record in records(&dir) {
+            if let Some(f) = sequence_fingerprint(&record) {
+                fingerprints.insert((record.key.clone(), f));
+            }
+        }
+    }
+    for label in labels() {
+        let read = label.sequence_sha256.clone().unwrap_or_else(|| {
+            panic!("{:?}: a committed label without sequence_sha256", label.key)
+        });
+        assert!(
+            fingerprints.contains(&(label.key.clone(), read)),
+            "{:?}: no committed record of this key has the S_t the label was written for",
+            label.key
+        );
+    }
 }
 
 #[test]
