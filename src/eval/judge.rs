@@ -8,16 +8,17 @@
 //!   head of one (`pan` for `frying pan`), or a product made so far; a surface form counts
 //!   when the canonical name it stands for does ("green pepper" is the bell pepper, "gas
 //!   cooker" the stove: hand labels failed copies that kept "Cut green pepper." in a kitchen
-//!   with no pepper, which a lexicon-only reading let through). Φts's schema makes the ids right by construction; the text is where a
-//!   model still writes "fry the steak in the pan" into a kitchen without pan or steak.
+//!   with no pepper, which a lexicon-only reading let through). Φts's schema makes the ids
+//!   right by construction; the text is where a model still writes "fry the steak in the
+//!   pan" into a kitchen without pan or steak.
 //! - **roles** — every required role of the task ([`crate::data::requirements`]) that S itself
 //!   performs is filled, in S_t, by an object its acceptable functional classes admit. S
 //!   performs a role when S, copied into its own scene G, uses an object of G the role admits
 //!   (read as below): the requirements list a video's objects, and copying S verbatim into a
-//!   kitchen holding all its portable objects failed roles in 59 of the 76 feasible pairs at inclusion
-//!   1.0 (a chopping video's bowl that no step touches; the oil of "Fry dough"), where hand
-//!   labels accepted such copies. An object is used by S_t when a
-//!   performed step lists its id, its text names it or a shorter form of its name (`pan` for
+//!   kitchen holding all its portable objects failed roles in 59 of the 76 feasible pairs at
+//!   inclusion 1.0 (a chopping video's bowl that no step touches; the oil of "Fry dough"),
+//!   where hand labels accepted such copies. An object is used by S_t when a performed step
+//!   lists its id, its text names it or a shorter form of its name (`pan` for
 //!   `frying pan`, `oil` for `olive oil`), or the step's verb needs what the object affords: a
 //!   cook verb uses G_t's heat sources, wash and fill its water, cut its cutting tools (the
 //!   executor's needs, [`crate::eval::activity`]), season its seasonings (the lexicon's class). A reader takes "toast the bread in the pan"
