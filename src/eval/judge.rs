@@ -37,7 +37,7 @@
 use crate::data::{Dataset, EvalPair, TaskRequirements};
 use crate::eval::activity::{action_of, affordances, need};
 use crate::eval::record::{Criterion, ExecVerdict, RoleFill, RolesVerdict, Verdict};
-use crate::eval::text::{heads, mentions, words};
+use crate::eval::text::{heads, words, NameIndex};
 use crate::transfer::executor::Execution;
 use crate::transfer::plan::ActionGroup;
 use crate::transfer::scene::Scene;
@@ -66,10 +66,10 @@ impl<'a> Judge<'a> {
             .map(|e| e.name.as_str())
             .collect();
         let mut aliases: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+        // A one-word surface form that is also a verb ("fries", "fry" for french fries) would
+        // read "Fry the potatoes" as naming fries.
+        let verb_like = |a: &str| words(a).len() == 1 && action_of(a).is_some();
         for concept in dataset.vocabulary.objects.iter().filter(|c| !c.generic) {
-            // A one-word surface form that is also a verb ("fries", "fry" for french fries)
-            // would read "Fry the potatoes" as naming fries.
-            let verb_like = |a: &str| words(a).len() == 1 && action_of(a).is_some();
             for alias in concept
                 .aliases
                 .iter()
@@ -125,6 +125,7 @@ impl<'a> Judge<'a> {
         vocabulary.extend(target.nodes.iter().map(|n| n.name.as_str()));
         vocabulary.sort_unstable();
         vocabulary.dedup();
+        let index = NameIndex::new(vocabulary);
         let mut made: BTreeSet<&str> = BTreeSet::new();
         let mut problems = Vec::new();
         for (k, step) in sequence.performed().enumerate() {
@@ -143,7 +144,7 @@ impl<'a> Judge<'a> {
                 .iter()
                 .filter_map(|id| target.node(id).map(|n| n.name.as_str()))
                 .collect();
-            for name in mentions(&step.text, &vocabulary) {
+            for name in index.mentions(&step.text) {
                 let present = |name: &str| {
                     target.nodes.iter().any(|n| heads(name, &n.name))
                         || made
@@ -178,6 +179,7 @@ impl<'a> Judge<'a> {
         }
         vocabulary.sort_unstable();
         vocabulary.dedup();
+        let index = NameIndex::new(vocabulary);
         let mut used = BTreeSet::new();
         for step in sequence.performed() {
             for id in &step.objects {
@@ -185,7 +187,7 @@ impl<'a> Judge<'a> {
                     used.insert(node.name.clone());
                 }
             }
-            for name in mentions(&step.text, &vocabulary) {
+            for name in index.mentions(&step.text) {
                 for reading in self.readings(name) {
                     for node in target.nodes.iter().filter(|n| heads(reading, &n.name)) {
                         used.insert(node.name.clone());

@@ -49,15 +49,14 @@ pub fn sequence_fingerprint(record: &EvalRecord) -> Option<String> {
     };
     let mut hash = Sha256::new();
     for step in &sequence.steps {
-        let decision = serde_json::to_value(step.decision).expect("decisions serialize");
-        hash.update(decision.as_str().unwrap_or_default().as_bytes());
+        hash.update(step.decision.as_str().as_bytes());
         hash.update(b"\t");
         hash.update(step.text.as_bytes());
         hash.update(b"\t");
         hash.update(step.objects.join(",").as_bytes());
         hash.update(b"\n");
     }
-    Some(hash.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Some(crate::eval::hex(&hash.finalize()))
 }
 
 /// The record a label describes: the one of its key, if its S_t is the one labelled.

@@ -102,42 +102,61 @@ fn restore_e(stem: &str) -> String {
 /// The names of `names` that `text` mentions as whole words (the last word of a name may be
 /// in the plural), longest names first and without overlaps: with `frying pan` and `pan`
 /// both known, "heat the frying pan" mentions only `frying pan`. Returned longest first, then
-/// in the order of `names`, without repeats.
+/// in the order of `names`, without repeats. To search many texts for the same names, build
+/// a [`NameIndex`] once.
 pub fn mentions<'a>(text: &str, names: &[&'a str]) -> Vec<&'a str> {
-    let raw = words(text);
-    let said: Vec<String> = raw.iter().map(|w| noun_lemma(w)).collect();
-    let mut by_length: Vec<(&'a str, Vec<String>)> = names
-        .iter()
-        .map(|n| {
-            (
-                *n,
-                words(n).iter().map(|w| noun_lemma(w)).collect::<Vec<_>>(),
-            )
-        })
-        .filter(|(_, w)| !w.is_empty())
-        .collect();
-    by_length.sort_by_key(|(_, w)| std::cmp::Reverse(w.len()));
-    // A modal verb is no object: "you can use the bowl" names no can.
-    let mut taken: Vec<bool> = (0..said.len()).map(|i| is_modal_can(&raw, i)).collect();
-    let mut found: Vec<&'a str> = Vec::new();
-    for (name, name_words) in &by_length {
-        let k = name_words.len();
-        if k > said.len() {
-            continue;
-        }
-        for start in 0..=said.len() - k {
-            if taken[start..start + k].iter().any(|t| *t) {
+    NameIndex::new(names.iter().copied()).mentions(text)
+}
+
+/// Names with the words [`mentions`] compares them by (noun lemmas), longest first: the
+/// lemmas are computed once, not once per text searched (a judge reads every step of a
+/// record against some 1,300 names and surface forms).
+pub struct NameIndex<'a> {
+    entries: Vec<(&'a str, Vec<String>)>,
+}
+
+impl<'a> NameIndex<'a> {
+    pub fn new(names: impl IntoIterator<Item = &'a str>) -> NameIndex<'a> {
+        let mut entries: Vec<(&'a str, Vec<String>)> = names
+            .into_iter()
+            .map(|n| {
+                (
+                    n,
+                    words(n).iter().map(|w| noun_lemma(w)).collect::<Vec<_>>(),
+                )
+            })
+            .filter(|(_, w)| !w.is_empty())
+            .collect();
+        entries.sort_by_key(|(_, w)| std::cmp::Reverse(w.len()));
+        NameIndex { entries }
+    }
+
+    /// [`mentions`] of `text` among these names.
+    pub fn mentions(&self, text: &str) -> Vec<&'a str> {
+        let raw = words(text);
+        let said: Vec<String> = raw.iter().map(|w| noun_lemma(w)).collect();
+        // A modal verb is no object: "you can use the bowl" names no can.
+        let mut taken: Vec<bool> = (0..said.len()).map(|i| is_modal_can(&raw, i)).collect();
+        let mut found: Vec<&'a str> = Vec::new();
+        for (name, name_words) in &self.entries {
+            let k = name_words.len();
+            if k > said.len() {
                 continue;
             }
-            if said[start..start + k] == name_words[..] {
-                taken[start..start + k].iter_mut().for_each(|t| *t = true);
-                if !found.contains(name) {
-                    found.push(name);
+            for start in 0..=said.len() - k {
+                if taken[start..start + k].iter().any(|t| *t) {
+                    continue;
+                }
+                if said[start..start + k] == name_words[..] {
+                    taken[start..start + k].iter_mut().for_each(|t| *t = true);
+                    if !found.contains(name) {
+                        found.push(name);
+                    }
                 }
             }
         }
+        found
     }
-    found
 }
 
 /// Words after which "can" is the container: "a can", "the empty can", "two cans". Not
