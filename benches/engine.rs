@@ -12,6 +12,9 @@ use retask::engine::quant::{Activations, Format, Isa, Matrix};
 use retask::engine::sampler::{Sampler, SamplingOptions};
 use std::time::Instant;
 
+/// The formats [`kernels`] times, by the names `Format`'s `Debug` prints.
+const FORMATS: [&str; 7] = ["Q4_0", "Q4_1", "Q5_0", "Q8_0", "Q4K", "Q6K", "F16"];
+
 fn time_us(reps: usize, mut f: impl FnMut()) -> f64 {
     f();
     let started = Instant::now();
@@ -21,7 +24,13 @@ fn time_us(reps: usize, mut f: impl FnMut()) -> f64 {
     started.elapsed().as_secs_f64() * 1e6 / reps as f64
 }
 
-fn kernels() {
+/// `formats`: the formats to time (all when empty), e.g. `cargo bench --bench engine --
+/// kernels q4_1`.
+fn kernels(formats: &[String]) {
+    // candle sizes its pool from RAYON_NUM_THREADS when it first multiplies. Without this its
+    // column ran on every core while ours ran on one (until 2026-12-18 this table compared
+    // candle at two threads with our kernels at one).
+    std::env::set_var("RAYON_NUM_THREADS", "1");
     println!(
         "\n## Matrix kernels ({}) vs candle QMatMul, one thread, 1536 x 768 weights",
         Isa::detect().name()
@@ -44,6 +53,10 @@ fn kernels() {
         (GgmlDType::Q6K, Format::Q6K),
         (GgmlDType::F16, Format::F16),
     ] {
+        let name = format!("{format:?}");
+        if !formats.is_empty() && !formats.iter().any(|f| f.eq_ignore_ascii_case(&name)) {
+            continue;
+        }
         let q = QTensor::quantize(&wt, dtype).unwrap();
         let ours = Matrix::new(format, n, k, &q.data().unwrap(), Isa::detect()).unwrap();
         let theirs = QMatMul::from_qtensor(q).unwrap();
@@ -64,7 +77,7 @@ fn kernels() {
             });
             println!(
                 "{:<6} {:>4} {:>12.1} {:>12.1} {:>7.2}x",
-                format!("{format:?}"),
+                name,
                 m,
                 t_ours,
                 t_candle,
@@ -104,6 +117,7 @@ fn sampler() {
 fn end_to_end() {
     println!("\n## End to end (retask bench: pp300 and tg128, 3 repetitions)");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_retask"))
+        .env_remove("RAYON_NUM_THREADS")
         .args([
             "bench",
             "--model",
@@ -117,14 +131,20 @@ fn end_to_end() {
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; any other argument selects sections by name.
+    // `cargo bench` passes `--bench`; any other argument selects sections by name, and a
+    // format name (`q4k`) times that format's kernels only.
     let wanted: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
     let run = |name: &str| wanted.is_empty() || wanted.iter().any(|w| name.contains(w.as_str()));
-    if run("kernels") {
-        kernels();
+    let formats: Vec<String> = wanted
+        .iter()
+        .filter(|w| FORMATS.iter().any(|f| f.eq_ignore_ascii_case(w)))
+        .cloned()
+        .collect();
+    if run("kernels") || !formats.is_empty() {
+        kernels(&formats);
     }
     if run("sampler") {
         sampler();
