@@ -12,8 +12,16 @@ use retask::engine::quant::{Activations, Format, Isa, Matrix};
 use retask::engine::sampler::{Sampler, SamplingOptions};
 use std::time::Instant;
 
-/// The formats [`kernels`] times, by the names `Format`'s `Debug` prints.
-const FORMATS: [&str; 7] = ["Q4_0", "Q4_1", "Q5_0", "Q8_0", "Q4K", "Q6K", "F16"];
+/// The formats [`kernels`] times: candle's block type and ours, named by `Format`'s `Debug`.
+const KERNEL_FORMATS: [(GgmlDType, Format); 7] = [
+    (GgmlDType::Q4_0, Format::Q4_0),
+    (GgmlDType::Q4_1, Format::Q4_1),
+    (GgmlDType::Q5_0, Format::Q5_0),
+    (GgmlDType::Q8_0, Format::Q8_0),
+    (GgmlDType::Q4K, Format::Q4K),
+    (GgmlDType::Q6K, Format::Q6K),
+    (GgmlDType::F16, Format::F16),
+];
 
 fn time_us(reps: usize, mut f: impl FnMut()) -> f64 {
     f();
@@ -44,15 +52,7 @@ fn kernels(formats: &[String]) {
         .map(|i| ((i * 7919 % 2003) as f32 / 1001.0) - 1.0)
         .collect();
     let wt = Tensor::from_vec(w, (n, k), &Device::Cpu).unwrap();
-    for (dtype, format) in [
-        (GgmlDType::Q4_0, Format::Q4_0),
-        (GgmlDType::Q4_1, Format::Q4_1),
-        (GgmlDType::Q5_0, Format::Q5_0),
-        (GgmlDType::Q8_0, Format::Q8_0),
-        (GgmlDType::Q4K, Format::Q4K),
-        (GgmlDType::Q6K, Format::Q6K),
-        (GgmlDType::F16, Format::F16),
-    ] {
+    for (dtype, format) in KERNEL_FORMATS {
         let name = format!("{format:?}");
         if !formats.is_empty() && !formats.iter().any(|f| f.eq_ignore_ascii_case(&name)) {
             continue;
@@ -114,10 +114,16 @@ fn sampler() {
     }
 }
 
-fn end_to_end() {
+/// `rayon_threads`: RAYON_NUM_THREADS as the bench was started with ([`kernels`] overrides it
+/// for candle), passed on unchanged to the `retask bench` child.
+fn end_to_end(rayon_threads: Option<std::ffi::OsString>) {
     println!("\n## End to end (retask bench: pp300 and tg128, 3 repetitions)");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_retask"))
-        .env_remove("RAYON_NUM_THREADS")
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_retask"));
+    match rayon_threads {
+        Some(v) => command.env("RAYON_NUM_THREADS", v),
+        None => command.env_remove("RAYON_NUM_THREADS"),
+    };
+    let status = command
         .args([
             "bench",
             "--model",
@@ -133,6 +139,7 @@ fn end_to_end() {
 fn main() {
     // `cargo bench` passes `--bench`; any other argument selects sections by name, and a
     // format name (`q4k`) times that format's kernels only.
+    let rayon_threads = std::env::var_os("RAYON_NUM_THREADS");
     let wanted: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with('-'))
@@ -140,7 +147,11 @@ fn main() {
     let run = |name: &str| wanted.is_empty() || wanted.iter().any(|w| name.contains(w.as_str()));
     let formats: Vec<String> = wanted
         .iter()
-        .filter(|w| FORMATS.iter().any(|f| f.eq_ignore_ascii_case(w)))
+        .filter(|w| {
+            KERNEL_FORMATS
+                .iter()
+                .any(|(_, f)| format!("{f:?}").eq_ignore_ascii_case(w))
+        })
         .cloned()
         .collect();
     if run("kernels") || !formats.is_empty() {
@@ -150,6 +161,6 @@ fn main() {
         sampler();
     }
     if run("end_to_end") {
-        end_to_end();
+        end_to_end(rayon_threads);
     }
 }
