@@ -21,9 +21,15 @@
 //!   lists its id, its text names it or a shorter form of its name (`pan` for
 //!   `frying pan`, `oil` for `olive oil`), or the step's verb needs what the object affords: a
 //!   cook verb uses G_t's heat sources, wash and fill its water, cut its cutting tools (the
-//!   executor's needs, [`crate::eval::activity`]), season its seasonings (the lexicon's class). A reader takes "toast the bread in the pan"
-//!   to use the stove; hand labels showed a judge that asked for the stove by name rejecting
-//!   transfers every reader accepted.
+//!   executor's needs, [`crate::eval::activity`]), season its seasonings (the lexicon's
+//!   class). A reader takes "toast the bread in the pan" to use the stove; hand labels showed
+//!   a judge that asked for the stove by name rejecting transfers every reader accepted.
+//!   Two more conditions, both from hand labels of SmolLM2's transfers that a judge without
+//!   them passed: a step fills a role only where it does what S did with the role's object
+//!   (it is kept or modified from a step of S that used one, or S_t adds it: "break green
+//!   pea" bound to the steak, with "Prepare steak" dropped, fills no steak role); and an
+//!   ingredient S uses for a role and G_t has must be used by S_t (a chopping video's spinach
+//!   dropped from a kitchen that has spinach fails, though the pepper fills the role).
 //! - **executable** — the decomposed plan passes the executor: every step executable, at least
 //!   one step performed. The executor's failure kinds are kept for the breakdown, and
 //!   ProgPrompt's Exec (share of executable steps) beside it.
@@ -34,6 +40,7 @@
 //!
 //! The judge reads substitution knowledge and task requirements; it renders no prompt.
 
+use crate::data::scene::ObjectCategory;
 use crate::data::{Dataset, EvalPair, TaskRequirements};
 use crate::eval::activity::{action_of, affordances, need};
 use crate::eval::record::{Criterion, ExecVerdict, RoleFill, RolesVerdict, Verdict};
@@ -41,7 +48,7 @@ use crate::eval::text::{heads, words, NameIndex};
 use crate::transfer::executor::Execution;
 use crate::transfer::plan::ActionGroup;
 use crate::transfer::scene::Scene;
-use crate::transfer::stages::TargetSequence;
+use crate::transfer::stages::{TargetSequence, TargetStep};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// The judge of one dataset: its lexicon, substitution knowledge and requirements.
@@ -168,6 +175,15 @@ impl<'a> Judge<'a> {
     /// The names of the G_t objects S_t uses (see the module docs): listed by id in a
     /// performed step, named in its text in full or by a shorter form, or needed by its verb.
     pub fn used_objects(&self, target: &Scene, sequence: &TargetSequence) -> BTreeSet<String> {
+        self.uses_by_step(target, sequence)
+            .into_iter()
+            .flat_map(|step| step.objects)
+            .collect()
+    }
+
+    /// [`Judge::used_objects`] step by step: for each performed step, the source step it comes
+    /// from and the names of the objects it uses.
+    pub fn uses_by_step(&self, target: &Scene, sequence: &TargetSequence) -> Vec<StepUse> {
         // G_t's names and their last words: "pan" is then a mention that `heads` maps to
         // "frying pan", whether or not the lexicon lists "pan" itself.
         let mut vocabulary = self.vocabulary.clone();
@@ -180,37 +196,45 @@ impl<'a> Judge<'a> {
         vocabulary.sort_unstable();
         vocabulary.dedup();
         let index = NameIndex::new(vocabulary);
+        sequence
+            .performed()
+            .map(|step| StepUse {
+                source: step.source,
+                objects: self.step_uses(&index, target, step),
+            })
+            .collect()
+    }
+
+    fn step_uses(&self, index: &NameIndex, target: &Scene, step: &TargetStep) -> BTreeSet<String> {
         let mut used = BTreeSet::new();
-        for step in sequence.performed() {
-            for id in &step.objects {
-                if let Some(node) = target.node(id) {
+        for id in &step.objects {
+            if let Some(node) = target.node(id) {
+                used.insert(node.name.clone());
+            }
+        }
+        for name in index.mentions(&step.text) {
+            for reading in self.readings(name) {
+                for node in target.nodes.iter().filter(|n| heads(reading, &n.name)) {
                     used.insert(node.name.clone());
                 }
             }
-            for name in index.mentions(&step.text) {
-                for reading in self.readings(name) {
-                    for node in target.nodes.iter().filter(|n| heads(reading, &n.name)) {
-                        used.insert(node.name.clone());
-                    }
-                }
-            }
-            for word in words(&step.text) {
-                let Some(group) = action_of(&word).map(|a| a.group()) else {
-                    continue;
-                };
-                if group == ActionGroup::Season {
-                    // "Season the vegetables" uses a seasoning, which no affordance names:
-                    // the lexicon's seasoning class does.
-                    for node in target.nodes.iter().filter(|n| self.is_seasoning(&n.name)) {
-                        used.insert(node.name.clone());
-                    }
-                }
-                let Some((_, affords)) = need(group) else {
-                    continue;
-                };
-                for node in target.nodes.iter().filter(|n| affords(&affordances(n))) {
+        }
+        for word in words(&step.text) {
+            let Some(group) = action_of(&word).map(|a| a.group()) else {
+                continue;
+            };
+            if group == ActionGroup::Season {
+                // "Season the vegetables" uses a seasoning, which no affordance names:
+                // the lexicon's seasoning class does.
+                for node in target.nodes.iter().filter(|n| self.is_seasoning(&n.name)) {
                     used.insert(node.name.clone());
                 }
+            }
+            let Some((_, affords)) = need(group) else {
+                continue;
+            };
+            for node in target.nodes.iter().filter(|n| affords(&affordances(n))) {
+                used.insert(node.name.clone());
             }
         }
         used
@@ -234,31 +258,56 @@ impl<'a> Judge<'a> {
         source_sequence: &[String],
         source: &Scene,
     ) -> BTreeSet<String> {
-        let identity =
-            crate::eval::baseline::transfer(source_sequence, source, source, &self.dataset.lexicon);
-        let used = self.used_objects(source, &identity);
-        requirements
-            .roles
-            .iter()
-            .filter(|role| {
-                source.nodes.iter().any(|n| {
-                    used.contains(&n.name)
-                        && role.admits(&n.name, &self.dataset.lexicon, &self.dataset.substitutions)
-                })
-            })
-            .map(|role| role.role.clone())
+        self.source_roles(requirements, source_sequence, source)
+            .into_keys()
             .collect()
     }
 
-    /// Roles: see the module docs. `performed` names the roles S performs
-    /// ([`Judge::roles_performed_by_source`]): only those are required.
+    /// How S performs each role it performs ([`Judge::roles_performed_by_source`]): in which
+    /// of its steps, with which of its ingredients.
+    pub fn source_roles(
+        &self,
+        requirements: &TaskRequirements,
+        source_sequence: &[String],
+        source: &Scene,
+    ) -> BTreeMap<String, SourceRole> {
+        let identity =
+            crate::eval::baseline::transfer(source_sequence, source, source, &self.dataset.lexicon);
+        let uses = self.uses_by_step(source, &identity);
+        let mut roles = BTreeMap::new();
+        for role in &requirements.roles {
+            let mut performed = SourceRole::default();
+            for step in &uses {
+                for node in source.nodes.iter().filter(|n| {
+                    step.objects.contains(&n.name)
+                        && role.admits(&n.name, &self.dataset.lexicon, &self.dataset.substitutions)
+                }) {
+                    performed.steps.extend(step.source);
+                    if node.category == Some(ObjectCategory::Ingredient) {
+                        performed.ingredients.insert(node.name.clone());
+                    }
+                }
+            }
+            if !performed.steps.is_empty() {
+                roles.insert(role.role.clone(), performed);
+            }
+        }
+        roles
+    }
+
+    /// Roles: see the module docs. `performed` says how S performs its roles
+    /// ([`Judge::source_roles`]): only those are required.
     pub fn roles(
         &self,
         requirements: &TaskRequirements,
         pair: &EvalPair,
-        used: &BTreeSet<String>,
-        performed: &BTreeSet<String>,
+        uses: &[StepUse],
+        performed: &BTreeMap<String, SourceRole>,
     ) -> RolesVerdict {
+        let used_anywhere: BTreeSet<&str> = uses
+            .iter()
+            .flat_map(|s| s.objects.iter().map(String::as_str))
+            .collect();
         let roles: Vec<RoleFill> = requirements
             .roles
             .iter()
@@ -272,16 +321,43 @@ impl<'a> Judge<'a> {
                     .into_iter()
                     .map(str::to_owned)
                     .collect();
+                let in_source = performed.get(&role.role);
+                // A step fills the role where it does what S did with the role's object: it
+                // comes from a step of S that used one, or S_t added it. "Break green pea"
+                // bound to the steak fills no steak role.
+                let fills = |step: &StepUse| {
+                    step.source
+                        .is_none_or(|k| in_source.is_none_or(|r| r.steps.contains(&k)))
+                };
+                let filled_by = candidates
+                    .iter()
+                    .find(|c| uses.iter().any(|s| fills(s) && s.objects.contains(*c)))
+                    .cloned();
+                let left_out = in_source
+                    .map(|r| {
+                        r.ingredients
+                            .iter()
+                            .filter(|name| {
+                                pair.target_scene.nodes.iter().any(|n| &n.name == *name)
+                                    && !used_anywhere.contains(name.as_str())
+                            })
+                            .cloned()
+                            .collect()
+                    })
+                    .unwrap_or_default();
                 RoleFill {
                     role: role.role.clone(),
-                    filled_by: candidates.iter().find(|c| used.contains(*c)).cloned(),
+                    filled_by,
                     candidates,
-                    required: performed.contains(&role.role),
+                    required: in_source.is_some(),
+                    left_out,
                 }
             })
             .collect();
         RolesVerdict {
-            pass: roles.iter().all(|r| !r.required || r.filled_by.is_some()),
+            pass: roles
+                .iter()
+                .all(|r| !r.required || (r.filled_by.is_some() && r.left_out.is_empty())),
             roles,
         }
     }
@@ -314,9 +390,9 @@ impl<'a> Judge<'a> {
         execution: Option<&Execution>,
     ) -> Verdict {
         let grounded = self.grounded(source, target, sequence, product_names);
-        let used = self.used_objects(target, sequence);
-        let performed = self.roles_performed_by_source(requirements, source_sequence, source);
-        let roles = self.roles(requirements, pair, &used, &performed);
+        let uses = self.uses_by_step(target, sequence);
+        let performed = self.source_roles(requirements, source_sequence, source);
+        let roles = self.roles(requirements, pair, &uses, &performed);
         let executable = execution.map(Judge::executable);
         let success = grounded.pass && roles.pass && executable.as_ref().is_none_or(|e| e.pass);
         Verdict {
@@ -327,6 +403,24 @@ impl<'a> Judge<'a> {
             success,
         }
     }
+}
+
+/// The objects one performed step of a sequence uses ([`Judge::uses_by_step`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StepUse {
+    /// Index into S of the source step it comes from; `None` for an added step.
+    pub source: Option<usize>,
+    /// Names of the scene's objects it uses.
+    pub objects: BTreeSet<String>,
+}
+
+/// How S performs one role in its own scene ([`Judge::source_roles`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SourceRole {
+    /// Indices into S of the steps that use an object the role admits.
+    pub steps: BTreeSet<usize>,
+    /// The ingredients among those objects (by name).
+    pub ingredients: BTreeSet<String>,
 }
 
 /// The snake_case name of a finding kind, as in the executor's JSON.

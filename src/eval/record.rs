@@ -157,6 +157,11 @@ pub struct RoleFill {
     /// Records judged before this field existed required every role.
     #[serde(default = "required_by_default", skip_serializing_if = "is_required")]
     pub required: bool,
+    /// Ingredients S uses for the role that G_t has, and S_t leaves out: a required role with
+    /// one fails although a substitute fills it (hand labels failed transfers that drop the
+    /// spinach of a chopping video from a kitchen that has spinach).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub left_out: Vec<String>,
 }
 
 fn required_by_default() -> bool {
@@ -182,6 +187,28 @@ impl RolesVerdict {
             .filter(|r| r.required && r.filled_by.is_none())
             .map(|r| r.role.as_str())
             .collect()
+    }
+
+    /// What failed, in words: the unfilled roles and the left-out ingredients.
+    pub fn problems(&self) -> String {
+        let mut parts = Vec::new();
+        let unfilled = self.unfilled();
+        if !unfilled.is_empty() {
+            parts.push(format!("unfilled: {}", unfilled.join(", ")));
+        }
+        let left_out: Vec<String> = self
+            .roles
+            .iter()
+            .filter(|r| r.required && !r.left_out.is_empty())
+            .map(|r| format!("{} ({})", r.left_out.join(", "), r.role))
+            .collect();
+        if !left_out.is_empty() {
+            parts.push(format!(
+                "left out though G_t has them: {}",
+                left_out.join(", ")
+            ));
+        }
+        parts.join("; ")
     }
 }
 
@@ -245,8 +272,7 @@ impl Verdict {
             return Some(("grounded", self.grounded.problems.join("; ")));
         }
         if !self.roles.pass {
-            let unfilled = self.roles.unfilled().join(", ");
-            return Some(("roles", format!("unfilled: {unfilled}")));
+            return Some(("roles", self.roles.problems()));
         }
         if let Some(exec) = self.executable.as_ref().filter(|e| !e.pass) {
             let why = exec.first_failure.clone();

@@ -32,7 +32,7 @@ pub fn criteria(record: &EvalRecord) -> Vec<CriterionView> {
         CriterionView {
             name: "roles".into(),
             pass: v.roles.pass,
-            detail: (!v.roles.pass).then(|| format!("unfilled: {}", v.roles.unfilled().join(", "))),
+            detail: (!v.roles.pass).then(|| v.roles.problems()),
         },
     ];
     if let Some(e) = &v.executable {

@@ -473,3 +473,111 @@ fn grounded_reads_surface_forms_as_the_objects_they_name() {
         v.grounded.problems
     );
 }
+
+/// "Pan-fry steak with peas": S is "break green pea.", "Prepare steak.".
+const STEAK: &str = "110352df-c7a3-4fec-a707-42936d101c28";
+
+fn from_source(k: usize, decision: Decision, text: &str, objects: &[&str]) -> TargetStep {
+    TargetStep {
+        source: Some(k),
+        decision,
+        ..step(text, objects)
+    }
+}
+
+fn dropped(k: usize) -> TargetStep {
+    from_source(k, Decision::Drop, "", &[])
+}
+
+/// A role is filled only by a step that does what S did with the role's object: one kept or
+/// modified from a step of S that used it, or one S_t adds. Hand labels failed SmolLM2's
+/// "break green pea." bound to the steak, with "Prepare steak." dropped, which a judge that
+/// counted any mention of the steak let through.
+#[test]
+fn roles_count_an_object_only_in_a_step_doing_what_the_source_did_with_it() {
+    let (pair, task) = dataset_pair(&format!("{STEAK}@080"));
+    assert_eq!(task.source_sequence, ["break green pea.", "Prepare steak."]);
+    let steak_unfilled = |sequence: &TargetSequence| {
+        let v = verdict(&pair, &task, sequence);
+        v.roles.unfilled().contains(&"steak")
+    };
+    let misbound = TargetSequence {
+        steps: vec![
+            from_source(0, Decision::Keep, "break green pea.", &["peas", "steak"]),
+            dropped(1),
+        ],
+    };
+    assert!(steak_unfilled(&misbound));
+    assert!(!verdict(&pair, &task, &misbound).roles.pass);
+
+    let kept = TargetSequence {
+        steps: vec![
+            from_source(0, Decision::Keep, "break green pea.", &["peas"]),
+            from_source(1, Decision::Keep, "Prepare steak.", &["steak"]),
+        ],
+    };
+    assert!(!steak_unfilled(&kept));
+    assert!(verdict(&pair, &task, &kept).roles.pass);
+
+    // A step S_t adds may fill any role: "Fry the steak" in place of the dropped one.
+    let added = TargetSequence {
+        steps: vec![
+            from_source(0, Decision::Keep, "break green pea.", &["peas"]),
+            dropped(1),
+            step("Fry the steak in the frying pan", &["steak", "frying_pan"]),
+        ],
+    };
+    assert!(!steak_unfilled(&added));
+}
+
+/// An ingredient S uses for a role and G_t has must stay in S_t: hand labels failed transfers
+/// of the chopping video that drop the spinach and the fenugreek from a kitchen that has both,
+/// although the bell pepper left in fills the vegetables role.
+#[test]
+fn roles_fail_when_s_t_leaves_out_an_ingredient_the_target_has() {
+    let (pair, task) = dataset_pair(&format!("{CHOPPING}@100"));
+    assert_eq!(task.source_sequence.len(), 5, "{:?}", task.source_sequence);
+    let steps = |keep_spinach: bool| TargetSequence {
+        steps: vec![
+            from_source(
+                0,
+                Decision::Keep,
+                "Cut green pepper.",
+                &["bell_pepper", "knife"],
+            ),
+            from_source(
+                1,
+                Decision::Keep,
+                "Slice fenugreek.",
+                &["fenugreek", "knife"],
+            ),
+            if keep_spinach {
+                from_source(2, Decision::Keep, "Slice spinach.", &["spinach", "knife"])
+            } else {
+                dropped(2)
+            },
+            dropped(3),
+            from_source(4, Decision::Keep, "Prepare cucumber.", &["cucumber"]),
+        ],
+    };
+    let v = verdict(&pair, &task, &steps(false));
+    assert!(v.grounded.pass, "{:?}", v.grounded.problems);
+    assert!(!v.roles.pass);
+    assert!(v.roles.unfilled().is_empty(), "{:?}", v.roles);
+    let vegetables = v
+        .roles
+        .roles
+        .iter()
+        .find(|r| r.role == "vegetables")
+        .unwrap();
+    assert_eq!(vegetables.left_out, ["spinach"]);
+    assert!(
+        v.roles.problems().contains("spinach"),
+        "{}",
+        v.roles.problems()
+    );
+
+    // Slicing the fenugreek once, as S does twice, leaves nothing out.
+    let v = verdict(&pair, &task, &steps(true));
+    assert!(v.roles.pass, "{:?}", v.roles);
+}
