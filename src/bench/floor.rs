@@ -15,6 +15,23 @@ pub struct DecodeFloor {
     pub read_gbps: f64,
     /// Tokens/s if a token took exactly one such pass.
     pub ceiling_tps: f64,
+    /// Bytes of keys and values a step also reads (decoding at a depth: [`Self::at_depth`]),
+    /// included in the ceiling; 0 from an empty context.
+    pub kv_bytes: u64,
+}
+
+impl DecodeFloor {
+    /// The floor of a decode step that also reads `kv_bytes` of keys and values: one read
+    /// pass over the weights and the cache together.
+    pub fn at_depth(self, kv_bytes: u64) -> DecodeFloor {
+        let weights_pass = self.weight_bytes.max(1) as f64 / (self.read_gbps * 1e9);
+        let pass = (self.weight_bytes + kv_bytes) as f64 / (self.read_gbps * 1e9);
+        DecodeFloor {
+            ceiling_tps: self.ceiling_tps * weights_pass / pass,
+            kv_bytes,
+            ..self
+        }
+    }
 }
 
 /// Passes timed; the fastest counts (a floor is the best the machine can do).
@@ -47,6 +64,7 @@ pub fn measure(weight_bytes: u64, threads: usize) -> DecodeFloor {
         weight_bytes,
         read_gbps: bytes / fastest / 1e9,
         ceiling_tps: (bytes / weight_bytes.max(1) as f64) / fastest,
+        kv_bytes: 0,
     }
 }
 
@@ -67,5 +85,12 @@ mod tests {
             (floor.ceiling_tps * seconds - 1.0).abs() < 1e-9,
             "{floor:?}"
         );
+        // At a depth the pass also covers the cache: as many bytes again, half the ceiling.
+        let deep = floor.at_depth(16 << 20);
+        assert!(
+            (deep.ceiling_tps * 2.0 - floor.ceiling_tps).abs() < 1e-6 * floor.ceiling_tps,
+            "{deep:?}"
+        );
+        assert_eq!(deep.read_gbps, floor.read_gbps);
     }
 }

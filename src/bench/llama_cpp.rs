@@ -23,7 +23,8 @@ pub enum LlamaCppError {
     Output(String),
 }
 
-/// Runs `bin` (llama-bench) with the same prompt length, generation length and repetitions.
+/// Runs `bin` (llama-bench) with the same prompt length, depth, generation length and
+/// repetitions.
 pub fn run_llama_bench(
     bin: &Path,
     model: &Path,
@@ -37,6 +38,7 @@ pub fn run_llama_bench(
         .args(["-p", &config.prompt_tokens.to_string()])
         .args(["-n", &config.gen_tokens.to_string()])
         .args(["-r", &config.repetitions.to_string()])
+        .args(["-d", &config.depth.to_string()])
         .args(["-o", "json"])
         .output()
         .map_err(|cause| LlamaCppError::Spawn {

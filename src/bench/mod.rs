@@ -122,7 +122,8 @@ pub fn run_plan(
             ));
             let floor = std::fs::metadata(&resolved.path)
                 .ok()
-                .map(|m| floor::measure(m.len(), threads));
+                .map(|m| floor::measure(m.len(), threads))
+                .map(|f| f.at_depth(result.kv_bytes_read as u64));
             rows.push(BenchRow {
                 result,
                 llama_cpp,
@@ -147,6 +148,7 @@ fn run_child(
     cmd.args(["bench", "--child", "--model", model])
         .args(["--threads", &threads.to_string()])
         .args(["--prompt-tokens", &config.prompt_tokens.to_string()])
+        .args(["--depth", &config.depth.to_string()])
         .args(["--gen-tokens", &config.gen_tokens.to_string()])
         .args(["--repetitions", &config.repetitions.to_string()])
         .stdin(Stdio::piped())
@@ -197,6 +199,7 @@ pub fn json_row(row: &BenchRow) -> Value {
     let mut value = json!({
         "model": r.model,
         "threads": r.threads,
+        "depth": r.depth,
         "prompt_tps": r.prompt_tps.mean,
         "prompt_tps_sd": r.prompt_tps.sd,
         "decode_tps": r.decode_tps.mean,
@@ -221,6 +224,7 @@ pub fn json_row(row: &BenchRow) -> Value {
     }
     if let Some(f) = &row.floor {
         value["weight_bytes"] = json!(f.weight_bytes);
+        value["kv_bytes_read"] = json!(f.kv_bytes);
         value["read_gbps"] = json!(f.read_gbps);
         value["decode_ceiling_tps"] = json!(f.ceiling_tps);
         value["decode_share_of_ceiling"] = json!(r.decode_tps.mean / f.ceiling_tps);
@@ -295,10 +299,12 @@ pub fn table(rows: &[BenchRow]) -> String {
     let with_ref = rows.iter().any(|r| r.llama_cpp.is_some());
     let with_json = rows.iter().any(|r| r.result.constrained.is_some());
     let with_floor = rows.iter().any(|r| r.floor.is_some());
-    let mut header = format!(
-        "{:<28} {:>7} {:>18} {:>18}",
-        "model", "threads", "pp tok/s", "tg tok/s"
-    );
+    let with_depth = rows.iter().any(|r| r.result.depth > 0);
+    let mut header = format!("{:<28} {:>7}", "model", "threads");
+    if with_depth {
+        header += &format!(" {:>6}", "depth");
+    }
+    header += &format!(" {:>18} {:>18}", "pp tok/s", "tg tok/s");
     if with_ref {
         header += &format!(
             " {:>18} {:>18} {:>7} {:>7}",
@@ -328,14 +334,13 @@ pub fn table(rows: &[BenchRow]) -> String {
     let mut out = header + "\n";
     for row in rows {
         let r = &row.result;
-        let mut line = format!(
-            "{:<28} {:>7} {:>10.1} ± {:>5.1} {:>10.1} ± {:>5.1}",
-            r.model,
-            r.threads,
-            r.prompt_tps.mean,
-            r.prompt_tps.sd,
-            r.decode_tps.mean,
-            r.decode_tps.sd
+        let mut line = format!("{:<28} {:>7}", r.model, r.threads);
+        if with_depth {
+            line += &format!(" {:>6}", r.depth);
+        }
+        line += &format!(
+            " {:>10.1} ± {:>5.1} {:>10.1} ± {:>5.1}",
+            r.prompt_tps.mean, r.prompt_tps.sd, r.decode_tps.mean, r.decode_tps.sd
         );
         if let Some(x) = &row.llama_cpp {
             line += &format!(

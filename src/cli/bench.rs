@@ -19,6 +19,12 @@ pub struct Args {
     /// Prompt length for the prompt-processing test.
     #[arg(long, default_value_t = 300)]
     pub prompt_tokens: usize,
+    /// Tokens already in the KV cache (untimed) before the prompt-processing and decode
+    /// tests, as llama-bench -d does: decoding after a long prompt, where attention reads the
+    /// cache besides the weights (the ceiling then counts both). The batched test keeps its
+    /// own prompts, as llama-batched-bench does.
+    #[arg(long, default_value_t = 0)]
+    pub depth: usize,
     /// Tokens to generate for the decode test.
     #[arg(long, default_value_t = 128)]
     pub gen_tokens: usize,
@@ -47,6 +53,7 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let config = BenchConfig {
         prompt_tokens: args.prompt_tokens,
+        depth: args.depth,
         gen_tokens: args.gen_tokens,
         repetitions: args.repetitions.max(1),
         json_schema: args

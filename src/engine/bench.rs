@@ -1,6 +1,8 @@
 //! Speed measurements in the manner of llama.cpp's `llama-bench`: prompt processing of an
 //! N-token prompt (`pp`) and generation of M tokens from an empty context (`tg`), repeated, as
-//! mean and standard deviation of tokens per second. Optionally the same generation under a
+//! mean and standard deviation of tokens per second; with a depth D (`llama-bench -d D`), both
+//! after D tokens already in the KV cache, as a long prompt leaves it (the evaluation's
+//! prompts are 1,200–1,900 tokens, where attention reads more bytes than the weights). Optionally the same generation under a
 //! JSON-Schema constraint, with the time spent in the mask per token.
 
 use super::error::Result;
@@ -13,6 +15,8 @@ use std::time::Instant;
 #[derive(Debug, Clone)]
 pub struct BenchConfig {
     pub prompt_tokens: usize,
+    /// Tokens in the KV cache before the pp and tg tests (untimed), as `llama-bench -d`.
+    pub depth: usize,
     pub gen_tokens: usize,
     pub repetitions: usize,
     /// Also measure generation under this schema (with a chat prompt asking for JSON).
@@ -27,6 +31,7 @@ impl Default for BenchConfig {
     fn default() -> Self {
         BenchConfig {
             prompt_tokens: 300,
+            depth: 0,
             gen_tokens: 128,
             repetitions: 3,
             json_schema: None,
@@ -94,6 +99,12 @@ pub struct BenchResult {
     pub model: String,
     pub threads: usize,
     pub prompt_tokens: usize,
+    /// Tokens in the KV cache before each test ([`BenchConfig::depth`]).
+    #[serde(default)]
+    pub depth: usize,
+    /// Bytes of keys and values one decode step at that depth reads (0 at depth 0).
+    #[serde(default)]
+    pub kv_bytes_read: usize,
     pub gen_tokens: usize,
     pub prompt_tps: MeanSd,
     pub decode_tps: MeanSd,
@@ -150,24 +161,52 @@ pub fn run(llm: &mut Llm, threads: usize, config: &BenchConfig) -> Result<BenchR
     })?;
     let mut pp = Vec::new();
     let mut tg = Vec::new();
+    let depth = config.depth;
+    let context = filler_tokens(llm, depth.max(1) + config.prompt_tokens);
     for _ in 0..config.repetitions {
         llm.clear_prefix_cache();
-        let prompt = Prompt::Tokens(filler_tokens(llm, config.prompt_tokens));
+        if depth > 0 {
+            // The depth's keys and values go to the prefix cache, untimed; the pp test below
+            // starts from them and computes only its own tokens.
+            llm.generate(&GenerateRequest {
+                prompt: Prompt::Tokens(context[..depth].to_vec()),
+                options: greedy_fixed(1),
+            })?;
+        }
         let g = llm.generate(&GenerateRequest {
-            prompt,
+            prompt: Prompt::Tokens(context[..depth + config.prompt_tokens].to_vec()),
             options: greedy_fixed(1),
         })?;
         pp.push(g.stats.prompt_tps());
         llm.clear_prefix_cache();
-        let prompt = Prompt::Tokens(filler_tokens(llm, 1));
         let started = Instant::now();
-        let g = llm.generate(&GenerateRequest {
-            prompt,
-            options: greedy_fixed(config.gen_tokens),
-        })?;
-        let secs = started.elapsed().as_secs_f64();
-        tg.push(g.stats.generated_tokens as f64 / secs);
+        if depth == 0 {
+            // As llama-bench's tg: every generated token, the first from a 1-token prompt.
+            let g = llm.generate(&GenerateRequest {
+                prompt: Prompt::Tokens(context[..1].to_vec()),
+                options: greedy_fixed(config.gen_tokens),
+            })?;
+            let secs = started.elapsed().as_secs_f64();
+            tg.push(g.stats.generated_tokens as f64 / secs);
+        } else {
+            // The first token comes from the depth's prompt pass; each later one from one
+            // decode pass over the depth and the tokens before it.
+            let g = llm.generate(&GenerateRequest {
+                prompt: Prompt::Tokens(context[..depth].to_vec()),
+                options: greedy_fixed(config.gen_tokens + 1),
+            })?;
+            let secs = started.elapsed().as_secs_f64() - g.stats.prompt_seconds;
+            tg.push(g.stats.generated_tokens.saturating_sub(1) as f64 / secs.max(1e-9));
+        }
     }
+    // Keys and values at the middle of the generation.
+    let kv_bytes_read = if depth == 0 {
+        0
+    } else {
+        llm.model()
+            .new_cache()
+            .bytes_read_at(depth + config.gen_tokens / 2)
+    };
     let constrained = match &config.json_schema {
         Some(schema) => Some(constrained_figures(llm, schema, config)?),
         None => None,
@@ -181,6 +220,8 @@ pub fn run(llm: &mut Llm, threads: usize, config: &BenchConfig) -> Result<BenchR
         model: llm.model_id().to_owned(),
         threads,
         prompt_tokens: config.prompt_tokens,
+        depth,
+        kv_bytes_read,
         gen_tokens: config.gen_tokens,
         prompt_tps: MeanSd::of(&pp),
         decode_tps: MeanSd::of(&tg),

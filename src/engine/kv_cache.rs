@@ -41,6 +41,16 @@ pub enum KvPrecision {
     F32,
 }
 
+impl KvPrecision {
+    /// Bytes of one stored element.
+    pub fn bytes(self) -> usize {
+        match self {
+            KvPrecision::F16 => 2,
+            KvPrecision::F32 => 4,
+        }
+    }
+}
+
 /// The shape of one layer's cache.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LayerShape {
@@ -383,10 +393,7 @@ impl KvCache {
 
     /// Bytes of keys and values held, a shared base counted in full by every cache holding it.
     pub fn bytes(&self) -> usize {
-        let elem = match self.precision {
-            KvPrecision::F16 => 2,
-            KvPrecision::F32 => 4,
-        };
+        let elem = self.precision.bytes();
         self.layers
             .iter()
             .map(|l| {
@@ -396,6 +403,20 @@ impl KvCache {
                     .map(|s| s.frozen.k.len() + s.frozen.v.len())
                     .sum();
                 (l.k.len() + l.v.len() + base) * elem
+            })
+            .sum()
+    }
+
+    /// Bytes of keys and values an attention pass over `len` positions reads: every layer's
+    /// keys and values at each position it attends to (a sliding-window layer only its
+    /// window). What a decode step at that depth reads besides the weights.
+    pub fn bytes_read_at(&self, len: usize) -> usize {
+        let elem = self.precision.bytes();
+        self.layers
+            .iter()
+            .map(|l| {
+                let positions = l.shape.window.map_or(len, |w| len.min(w));
+                2 * positions * l.shape.kv_heads * l.shape.head_dim * elem
             })
             .sum()
     }
@@ -763,6 +784,15 @@ mod tests {
         let mut out = [0f32; 4];
         unsafe { cache.read(0, h, p, false, &mut out) };
         out
+    }
+
+    #[test]
+    fn an_attention_pass_reads_each_layers_positions_up_to_its_window() {
+        let c = two_layers(KvPrecision::F16, 0);
+        // Keys and values, 2 heads × 4 dims, 2 bytes each: 32 bytes a position and layer.
+        assert_eq!(c.bytes_read_at(5), 2 * 5 * 32);
+        assert_eq!(c.bytes_read_at(20), 20 * 32 + 8 * 32);
+        assert_eq!(ring(8).bytes_read_at(20), 8 * 2 * 2 * 4 * 4);
     }
 
     #[test]

@@ -68,3 +68,30 @@ fn bench_json_schema_compares_sparse_and_full_logits() {
     assert!(row["greedy_constrained_decode_tps"].as_f64().unwrap() > 0.0);
     assert!(row["greedy_full_logits_decode_tps"].as_f64().unwrap() > 0.0);
 }
+
+/// `--depth D` measures after D tokens in the cache, as `llama-bench -d` does, and the ceiling
+/// then counts the keys and values a step reads besides the weights: SmolLM2's 30 layers × 3
+/// KV heads × 64 dimensions, keys and values in f16, at the depth plus half the generation.
+#[test]
+fn bench_json_at_a_depth_counts_the_cache_in_the_ceiling() {
+    let rows = bench_rows(&["--gen-tokens", "8", "--depth", "64"]);
+    let row = &rows[0];
+    assert_eq!(row["depth"], 64, "{row}");
+    let kv_bytes = 30 * 3 * 64 * 2 * 2 * (64 + 8 / 2);
+    assert_eq!(row["kv_bytes_read"], kv_bytes, "{row}");
+    let number = |key: &str| {
+        row[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {key} in {row}"))
+    };
+    assert!(
+        number("prompt_tps") > 0.0 && number("decode_tps") > 0.0,
+        "{row}"
+    );
+    let file_bytes = std::fs::metadata(model_path(SMOLLM2)).unwrap().len();
+    let ceiling = number("read_gbps") * 1e9 / (file_bytes + kv_bytes as u64) as f64;
+    assert!(
+        (number("decode_ceiling_tps") / ceiling - 1.0).abs() < 1e-6,
+        "{row}"
+    );
+}
