@@ -15,8 +15,15 @@ pub struct LlamaBenchFigures {
 
 #[derive(Debug, thiserror::Error)]
 pub enum LlamaCppError {
-    #[error("cannot run {}: {cause}; set LLAMA_BENCH to a llama-bench binary (scripts/llama-cpp.sh builds one)", bin.display())]
-    Spawn { bin: PathBuf, cause: std::io::Error },
+    #[error("cannot run {}: {cause}; set {variable} to a {tool} binary (`scripts/llama-cpp.sh {tool}` builds one and prints its path)", bin.display())]
+    Spawn {
+        bin: PathBuf,
+        /// The environment variable that named `bin`.
+        variable: &'static str,
+        /// The llama.cpp tool it should be.
+        tool: &'static str,
+        cause: std::io::Error,
+    },
     #[error("{} failed:\n{stderr}", bin.display())]
     Failed { bin: PathBuf, stderr: String },
     #[error("cannot read llama-bench's JSON output: {0}")]
@@ -43,6 +50,8 @@ pub fn run_llama_bench(
         .output()
         .map_err(|cause| LlamaCppError::Spawn {
             bin: bin.to_path_buf(),
+            variable: "LLAMA_BENCH",
+            tool: "llama-bench",
             cause,
         })?;
     if !out.status.success() {
@@ -120,6 +129,8 @@ pub fn run_llama_batched_bench(
         .output()
         .map_err(|cause| LlamaCppError::Spawn {
             bin: bin.to_path_buf(),
+            variable: "LLAMA_BATCHED_BENCH",
+            tool: "llama-batched-bench",
             cause,
         })?;
     if !out.status.success() {

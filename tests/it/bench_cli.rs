@@ -95,3 +95,44 @@ fn bench_json_at_a_depth_counts_the_cache_in_the_ceiling() {
         "{row}"
     );
 }
+
+/// A llama.cpp tool that cannot be started is named with the variable that pointed at it and
+/// the command that builds it, for each of the two tools.
+#[test]
+fn a_missing_llama_cpp_tool_is_named_with_its_variable() {
+    model_path(SMOLLM2);
+    for (variable, tool, extra) in [
+        ("LLAMA_BENCH", "llama-bench", &[][..]),
+        (
+            "LLAMA_BATCHED_BENCH",
+            "llama-batched-bench",
+            &["--batch", "1,2"][..],
+        ),
+    ] {
+        let missing = std::env::temp_dir().join(format!("retask-no-{tool}"));
+        let out = Command::new(env!("CARGO_BIN_EXE_retask"))
+            .args(["bench", "--model", SMOLLM2, "--threads", "1"])
+            .args([
+                "--prompt-tokens",
+                "16",
+                "--gen-tokens",
+                "4",
+                "--repetitions",
+                "1",
+            ])
+            .args(extra)
+            .env_remove("LLAMA_BENCH")
+            .env_remove("LLAMA_BATCHED_BENCH")
+            .env(variable, &missing)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{stderr}");
+        assert!(
+            stderr.contains(&format!("set {variable} to a {tool} binary"))
+                && stderr.contains(&format!("scripts/llama-cpp.sh {tool}"))
+                && stderr.contains(&missing.display().to_string()),
+            "{stderr}"
+        );
+    }
+}
