@@ -18,6 +18,33 @@ pub(super) fn kernel(format: Format, isa: Isa) -> Option<GroupKernel> {
     }
 }
 
+/// How far ahead of the block being read a single-row product asks for its cache lines (the
+/// next group's follow contiguously, so the distance runs on into it). Only for the 4- and
+/// 5-bit formats: prefetching Q8_0 rows (the output heads) measured slower on the AMD EPYC,
+/// and prefetching K-quant blocks (Gemma 3) no faster on the Intel Xeon. A prefetch is only a
+/// hint: the result is unchanged.
+///
+/// Why: a single-row product streams its matrix from DRAM once, and the hardware prefetcher
+/// alone left decode short of the read ceiling. AMD EPYC (Zen 2), AVX2: asking 6 KiB ahead
+/// made SmolLM2's 1-thread decode 15–30 % faster (4–8 KiB all did; 16 KiB less so). Intel
+/// Xeon (Sapphire Rapids class), AVX-512 VNNI: 2-thread decode 115 → 150 tok/s over five
+/// alternating runs (3–12 KiB all did), 1 thread +8 %, inside that machine's noise.
+const PREFETCH_AHEAD: usize = 6144;
+
+/// Asks for the `bytes` of weights `PREFETCH_AHEAD` past `at`, a cache line at a time.
+#[inline(always)]
+fn prefetch_ahead(at: *const u8, bytes: usize) {
+    use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+    let ahead = at.wrapping_add(PREFETCH_AHEAD);
+    let mut l = 0;
+    while l < bytes {
+        // SAFETY: a prefetch never faults, whatever the address (SSE, always present on
+        // x86-64).
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(l) as *const i8) };
+        l += 64;
+    }
+}
+
 /// Kernel selectors shared by the instantiations: format as a const parameter.
 mod f {
     pub const F32: u8 = 0;
@@ -66,6 +93,7 @@ macro_rules! avx512_module {
         mod $module {
             use super::super::{Activations, GROUP};
             use super::f;
+            use super::prefetch_ahead;
             use std::arch::x86_64::*;
 
             const VNNI: bool = $vnni;
@@ -179,6 +207,12 @@ macro_rules! avx512_module {
                 for b in 0..nb {
                     let meta = g.add(b * mb);
                     let vals = g.add(meta_bytes + b * vb);
+                    // A decode step's product streams its matrix from memory once: ask for
+                    // the lines ahead (`PREFETCH_AHEAD`). With more rows the block's work
+                    // hides the latency anyway.
+                    if R == 1 && F != f::Q8_0 {
+                        prefetch_ahead(vals, vb);
+                    }
                     let dw = halfs(meta);
                     let mw = if has_min {
                         halfs(meta.add(32))
@@ -430,6 +464,7 @@ mod avx2 {
 
     use super::super::{Activations, GROUP};
     use super::f;
+    use super::prefetch_ahead;
     use std::arch::x86_64::*;
 
     kernel_table!(legacy, kquant, float);
@@ -493,16 +528,6 @@ mod avx2 {
     unsafe fn bytes8_i(p: *const u8) -> __m256i {
         _mm256_cvtepi8_epi32(_mm_loadl_epi64(p as *const __m128i))
     }
-
-    /// How far ahead of the block being read the first pass over a group asks for its
-    /// cache lines (the next group's follow contiguously, so the distance runs on into it).
-    ///
-    /// Why: a single-row product streams its matrix from DRAM once, and on a 2-vCPU AMD EPYC
-    /// (Zen 2) the hardware prefetcher alone kept SmolLM2's decode at 59–79 % of the read
-    /// ceiling. Asking 6 KiB ahead made 1-thread decode 15–30 % faster there (4–8 KiB all
-    /// did; 16 KiB less so). Only for the 4- and 5-bit formats: prefetching Q8_0 rows (the
-    /// output heads) measured slower. The result is unchanged: a prefetch is only a hint.
-    const PREFETCH_AHEAD: usize = 6144;
 
     #[target_feature(enable = "avx2,fma,f16c")]
     pub(super) unsafe fn legacy<const F: u8, const R: usize>(
@@ -569,12 +594,7 @@ mod avx2 {
         let meta = g.add(b * mb);
         let vals = g.add(meta_bytes + b * vb + 32 * h);
         if h == 0 && F != f::Q8_0 {
-            let ahead = vals.wrapping_add(PREFETCH_AHEAD);
-            let mut l = 0;
-            while l < vb {
-                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(l) as *const i8);
-                l += 64;
-            }
+            prefetch_ahead(vals, vb);
         }
         let dw = halfs(meta.add(16 * h));
         let mw = if has_min {
