@@ -663,3 +663,23 @@ fn summarize_with_a_judge_model_adds_the_procedure_verdicts() {
         .iter()
         .any(|n| n.starts_with("No judge model")));
 }
+
+/// A `--pairs` file that is not there is named with the system's reason, once (the library's
+/// error quotes its cause, which the binary's chain printed a second time).
+#[test]
+fn a_missing_pairs_file_is_named_with_its_reason_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-pairs.txt");
+    let output = Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(["eval", "--pairs"])
+        .arg(&missing)
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    let reason = std::fs::read(&missing).unwrap_err().to_string();
+    assert!(stderr.contains(&missing.display().to_string()), "{stderr}");
+    assert_eq!(stderr.matches(&reason).count(), 1, "{stderr}");
+}
