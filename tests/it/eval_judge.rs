@@ -126,6 +126,15 @@ fn verdict(
     )
 }
 
+/// The verdict's entry for `role`.
+fn role<'v>(v: &'v retask::eval::Verdict, role: &str) -> &'v retask::eval::record::RoleFill {
+    v.roles
+        .roles
+        .iter()
+        .find(|r| r.role == role)
+        .unwrap_or_else(|| panic!("no role {role} in {:?}", v.roles))
+}
+
 #[test]
 fn a_sequence_with_available_objects_filling_every_role_passes_grounded_and_roles() {
     let pair = pair();
@@ -134,7 +143,7 @@ fn a_sequence_with_available_objects_filling_every_role_passes_grounded_and_role
     assert!(v.grounded.pass, "{:?}", v.grounded.problems);
     assert!(v.roles.pass, "{:?}", v.roles.roles);
     assert!(v.success, "no plan given: success is grounded and roles");
-    let fat = v.roles.roles.iter().find(|r| r.role == "fat").unwrap();
+    let fat = role(&v, "fat");
     assert_eq!(fat.filled_by.as_deref(), Some("oil"));
 }
 
@@ -418,12 +427,7 @@ fn roles_require_only_what_the_source_procedure_performs() {
     );
     let v = verdict(&pair, &task, &copy);
     assert!(v.roles.pass, "{:?}", v.roles.roles);
-    let container = v
-        .roles
-        .roles
-        .iter()
-        .find(|r| r.role == "container")
-        .unwrap();
+    let container = role(&v, "container");
     assert!(!container.required && container.filled_by.is_none());
 
     let no_cuts = TargetSequence {
@@ -564,12 +568,7 @@ fn roles_fail_when_s_t_leaves_out_an_ingredient_the_target_has() {
     assert!(v.grounded.pass, "{:?}", v.grounded.problems);
     assert!(!v.roles.pass);
     assert!(v.roles.unfilled().is_empty(), "{:?}", v.roles);
-    let vegetables = v
-        .roles
-        .roles
-        .iter()
-        .find(|r| r.role == "vegetables")
-        .unwrap();
+    let vegetables = role(&v, "vegetables");
     assert_eq!(vegetables.left_out, ["spinach"]);
     assert!(
         v.roles.problems().contains("spinach"),
