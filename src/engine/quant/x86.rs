@@ -27,8 +27,8 @@ pub(super) fn kernel(format: Format, isa: Isa) -> Option<GroupKernel> {
 /// Why: a single-row product streams its matrix from DRAM once, and the hardware prefetcher
 /// alone left decode short of the read ceiling. AMD EPYC (Zen 2), AVX2: asking 6 KiB ahead
 /// made SmolLM2's 1-thread decode 15–30 % faster (4–8 KiB all did; 16 KiB less so). Intel
-/// Xeon (Sapphire Rapids class), AVX-512 VNNI: 2-thread decode 115 → 150 tok/s over five
-/// alternating runs (3–12 KiB all did), 1 thread +8 %, inside that machine's noise.
+/// Xeon (Sapphire Rapids class), AVX-512 VNNI: SmolLM2 decode 1.25× at 2 threads (151.6 →
+/// 188.9 tok/s, 7 alternating pairs) and 1.17× at 1 (3–12 KiB all gained at 2 threads).
 const PREFETCH_AHEAD: usize = 6144;
 
 /// Asks for the `bytes` of weights `PREFETCH_AHEAD` past `at`, a cache line at a time.
