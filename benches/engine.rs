@@ -5,6 +5,8 @@
 //!    thread pools are sized once per process; set LLAMA_BENCH to compare with llama.cpp).
 //! 2. Internals on one thread: our matrix kernels vs candle's QMatMul on the same matrices
 //!    (decode m=1, batched decode m=8, prompt m=64), the sampler over each vocabulary.
+//! 3. Activation quantization on one thread (`Activations::set`): the Q8 and Q8K forms every
+//!    product's input is converted to, at the widths of both models' hidden and FFN rows.
 
 use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
 use candle_core::{Device, Module, Tensor};
@@ -87,6 +89,33 @@ fn kernels(formats: &[String]) {
     }
 }
 
+fn activations() {
+    use retask::engine::quant::ActKind;
+    println!("\n## Activation quantization (µs per call, one thread)");
+    println!("{:<5} {:>4} {:>6} {:>10}", "form", "m", "cols", "µs");
+    for (name, kind) in [("Q8", ActKind::Q8), ("Q8K", ActKind::Q8K)] {
+        // 576 / 1536: SmolLM2's hidden and FFN widths; 640 / 2048: Gemma 3's. Q8K needs
+        // 256-wide rows, so 576 and 640 have no Q8K form.
+        for cols in [576usize, 1536, 640, 2048] {
+            if kind == ActKind::Q8K && !cols.is_multiple_of(256) {
+                continue;
+            }
+            for m in [1usize, 8, 64] {
+                let x: Vec<f32> = (0..m * cols)
+                    .map(|i| ((i * 7919 % 2003) as f32 / 1001.0) - 1.0)
+                    .collect();
+                let mut a = Activations::default();
+                let reps = 20_000 / m;
+                let us = time_us(reps, || {
+                    a.set(&x, m, cols, &[kind]).unwrap();
+                    std::hint::black_box(&a);
+                });
+                println!("{name:<5} {m:>4} {cols:>6} {us:>10.2}");
+            }
+        }
+    }
+}
+
 fn sampler() {
     println!("\n## Sampler (µs per token)");
     for vocab in [49_152usize, 262_144] {
@@ -156,6 +185,9 @@ fn main() {
         .collect();
     if run("kernels") || !formats.is_empty() {
         kernels(&formats);
+    }
+    if run("activations") {
+        activations();
     }
     if run("sampler") {
         sampler();

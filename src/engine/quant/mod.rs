@@ -692,17 +692,10 @@ impl Activations {
             let s = self.q8_s.slice_mut(b0..b0 + nb);
             let sum = self.q8_sum.slice_mut(b0..b0 + nb);
             for b in 0..nb {
-                let xs = &x[b * 32..(b + 1) * 32];
-                // ggml's quantize_row_q8_1: d = amax / 127 (stored as f16), q = round(x / d).
-                let amax = abs_max(xs);
-                let dv = amax / 127.0;
-                let id = if dv != 0.0 { 1.0 / dv } else { 0.0 };
-                let mut total = 0i32;
-                for (o, &v) in q[b * 32..(b + 1) * 32].iter_mut().zip(xs) {
-                    let qi = (v * id).round() as i32;
-                    *o = qi as i8;
-                    total += qi;
-                }
+                let (dv, total) = quantize_q8(
+                    &x[b * 32..(b + 1) * 32],
+                    (&mut q[b * 32..(b + 1) * 32]).try_into().unwrap(),
+                );
                 d[b] = f16::from_f32(dv).to_f32();
                 s[b] = f16::from_f32(dv * total as f32).to_f32();
                 sum[b] = total;
@@ -720,21 +713,8 @@ impl Activations {
             let s32 = self.k8_sum32.slice_mut(at / 32..at / 32 + x.len() / 32);
             for b in 0..nb {
                 let xs = &x[b * 256..(b + 1) * 256];
-                // ggml's quantize_row_q8_K: the value of largest magnitude maps to -127.
-                // The first value of the largest magnitude (its sign sets the scale's).
-                let amax = abs_max(xs);
-                let max = xs.iter().copied().find(|v| v.abs() == amax).unwrap_or(0.0);
                 let qs = &mut q[b * 256..(b + 1) * 256];
-                if amax == 0.0 {
-                    d[b] = 0.0;
-                    qs.fill(0);
-                } else {
-                    let iscale = -127.0 / max;
-                    for (o, &v) in qs.iter_mut().zip(xs) {
-                        *o = ((iscale * v).round_ties_even() as i32).min(127) as i8;
-                    }
-                    d[b] = 1.0 / iscale;
-                }
+                d[b] = quantize_q8k(xs, qs.try_into().unwrap());
                 for j in 0..16 {
                     s16[b * 16 + j] = qs[j * 16..(j + 1) * 16].iter().map(|&v| v as i32).sum();
                 }
@@ -744,6 +724,82 @@ impl Activations {
             }
         }
     }
+}
+
+/// Below this largest magnitude, or at infinity, a block is quantized by the scalar
+/// formulas ([`quantize_q8_exact`], [`quantize_q8k_exact`]): there a scale's reciprocal can
+/// overflow (Q8K's -127 / max does below 127 / f32::MAX) and the values need Rust's
+/// saturating float-to-int conversion, which is one scalar instruction per value and was
+/// most of the time these loops took. Real activations are never this small.
+const FAST_AMAX: f32 = 1e-30;
+
+/// ggml's quantize_row_q8_1 for one block: d = amax / 127 (the caller stores it as f16),
+/// q = round(x / d), halves away from zero. Returns (d, the sum of q).
+fn quantize_q8(xs: &[f32], q: &mut [i8; 32]) -> (f32, i32) {
+    let amax = abs_max(xs);
+    if !(FAST_AMAX..f32::INFINITY).contains(&amax) {
+        return quantize_q8_exact(xs, amax, q);
+    }
+    let dv = amax / 127.0;
+    let id = 1.0 / dv;
+    let mut total = 0i32;
+    for (o, &v) in q.iter_mut().zip(xs) {
+        let r = (v * id).round();
+        // NaN converts to 0, as `as` converts it.
+        let r = if r.is_nan() { 0.0 } else { r };
+        // SAFETY: |v| ≤ amax, so |v · id| ≤ 127 (1 + 2⁻²³)³ with dv normal and id finite:
+        // r is an integer in [-127, 127], which the conversion represents exactly.
+        let qi = unsafe { r.to_int_unchecked::<i32>() };
+        *o = qi as i8;
+        total += qi;
+    }
+    (dv, total)
+}
+
+/// [`quantize_q8`] value by value, for every largest magnitude `amax` of `xs`.
+fn quantize_q8_exact(xs: &[f32], amax: f32, q: &mut [i8; 32]) -> (f32, i32) {
+    let dv = amax / 127.0;
+    let id = if dv != 0.0 { 1.0 / dv } else { 0.0 };
+    let mut total = 0i32;
+    for (o, &v) in q.iter_mut().zip(xs) {
+        let qi = (v * id).round() as i32;
+        *o = qi as i8;
+        total += qi;
+    }
+    (dv, total)
+}
+
+/// ggml's quantize_row_q8_K for one block: the value of largest magnitude maps to -127 (the
+/// first such value: its sign sets the scale's), halves to even. Returns the scale.
+fn quantize_q8k(xs: &[f32], q: &mut [i8; 256]) -> f32 {
+    let amax = abs_max(xs);
+    if !(FAST_AMAX..f32::INFINITY).contains(&amax) {
+        return quantize_q8k_exact(xs, amax, q);
+    }
+    let max = xs.iter().copied().find(|v| v.abs() == amax).unwrap_or(0.0);
+    let iscale = -127.0 / max;
+    for (o, &v) in q.iter_mut().zip(xs) {
+        let r = (iscale * v).round_ties_even();
+        let r = if r.is_nan() { 0.0 } else { r };
+        // SAFETY: |v| ≤ |max| and |iscale| ≤ 127 / FAST_AMAX is finite, so r is an integer
+        // in [-127, 127] (the `min(127)` of the exact formula never binds here).
+        *o = unsafe { r.to_int_unchecked::<i32>() } as i8;
+    }
+    1.0 / iscale
+}
+
+/// [`quantize_q8k`] value by value, for every largest magnitude `amax` of `xs`.
+fn quantize_q8k_exact(xs: &[f32], amax: f32, q: &mut [i8; 256]) -> f32 {
+    if amax == 0.0 {
+        q.fill(0);
+        return 0.0;
+    }
+    let max = xs.iter().copied().find(|v| v.abs() == amax).unwrap_or(0.0);
+    let iscale = -127.0 / max;
+    for (o, &v) in q.iter_mut().zip(xs) {
+        *o = ((iscale * v).round_ties_even() as i32).min(127) as i8;
+    }
+    1.0 / iscale
 }
 
 /// The largest magnitude in `xs` (0 if none), NaN ignored: as a fold of `f32::max` from 0,

@@ -284,3 +284,67 @@ fn q8k_takes_the_sign_of_the_first_largest_magnitude() {
         }
     }
 }
+
+/// The vectorized block quantizers give the bits of the value-by-value formulas, halves,
+/// NaN, infinities, signed zeros and subnormal scales included.
+#[test]
+fn fast_block_quantizers_give_the_exact_formulas_bits() {
+    let specials = [
+        0.0,
+        -0.0,
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        1e-40,
+        -1e-38,
+        1e-31,
+        0.5,
+        -0.5,
+        2.5,
+        -126.5,
+    ];
+    for seed in 0..400 {
+        // Scales from 1e-36 to 1e4 and blocks of every sign, with specials sprinkled in.
+        let scale = 10f32.powi((seed % 41) as i32 - 36);
+        let mut x: Vec<f32> = values(256, seed).iter().map(|v| v * scale).collect();
+        if seed % 3 == 0 {
+            for (i, v) in x.iter_mut().enumerate() {
+                if (i * 13 + seed) % 37 == 0 {
+                    *v = specials[(i + seed) % specials.len()];
+                }
+            }
+        }
+        if seed % 7 == 0 {
+            // Values exactly halfway between two quantization steps: with a largest
+            // magnitude of 127 · 2^p the step (and its reciprocal) is a power of two.
+            let step = 2f32.powi((seed % 20) as i32 - 10);
+            x[0] = 127.0 * step;
+            for (i, v) in x[..32].iter_mut().enumerate().skip(1) {
+                *v = (i as f32 - 16.5) * step;
+            }
+            x[256 - 32] = -127.0 * step;
+            for (i, v) in x[256 - 31..].iter_mut().enumerate() {
+                *v = (i as f32 - 15.5) * step;
+            }
+        }
+        for b in 0..8 {
+            let xs = &x[b * 32..(b + 1) * 32];
+            let (mut fast, mut exact) = ([0i8; 32], [0i8; 32]);
+            let (d, s) = quantize_q8(xs, &mut fast);
+            let (d2, s2) = quantize_q8_exact(xs, abs_max(xs), &mut exact);
+            assert_eq!(
+                (d.to_bits(), s, fast),
+                (d2.to_bits(), s2, exact),
+                "Q8 seed {seed} block {b}"
+            );
+        }
+        let (mut fast, mut exact) = ([0i8; 256], [0i8; 256]);
+        let d = quantize_q8k(&x, &mut fast);
+        let d2 = quantize_q8k_exact(&x, abs_max(&x), &mut exact);
+        assert_eq!(
+            (d.to_bits(), fast),
+            (d2.to_bits(), exact),
+            "Q8K seed {seed}"
+        );
+    }
+}
