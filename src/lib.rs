@@ -18,6 +18,7 @@
 //! - [`eval`]: the paper's benchmark: every variant on the evaluation pairs, judged by rule
 //!   (and optionally by a judge model), tables, figure, resumable runs.
 //! - [`report`]: self-contained HTML pages of an evaluation run or of one transfer.
+//! - [`json_input`]: JSON that people write, parsed so that errors name the value at fault.
 //!
 //! See `ARCHITECTURE.md` for the code map and the invariants.
 
@@ -27,6 +28,7 @@ pub mod data;
 pub mod engine;
 pub mod eval;
 pub mod index;
+pub mod json_input;
 pub mod remote;
 pub mod report;
 pub mod retrieval;

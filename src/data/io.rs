@@ -4,6 +4,7 @@
 //! line, so a scene graph shows one node, edge or change per line and diffs stay readable.
 
 use crate::data::DataError;
+use crate::json_input;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use serde_json::Value;
@@ -23,13 +24,13 @@ pub fn parse_value(path: &Path, text: &str, line: Option<usize>) -> Result<Value
     })
 }
 
-/// Reads a JSON file into `T`.
+/// Reads a JSON file into `T`; an error names the failing value's JSON pointer and line.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, DataError> {
     let text = read_text(path)?;
-    serde_json::from_str(&text).map_err(|e| DataError::Parse {
+    json_input::parse(&text).map_err(|e| DataError::Parse {
         path: path.to_path_buf(),
-        line: Some(e.line()),
-        message: e.to_string(),
+        line: Some(e.line),
+        message: e.pointed_message(),
     })
 }
 
@@ -46,10 +47,10 @@ pub fn read_jsonl<T: DeserializeOwned>(path: &Path) -> Result<Vec<T>, DataError>
     let text = read_text(path)?;
     jsonl_lines(&text)
         .map(|(line, l)| {
-            serde_json::from_str(l).map_err(|e| DataError::Parse {
+            json_input::parse(l).map_err(|e| DataError::Parse {
                 path: path.to_path_buf(),
                 line: Some(line),
-                message: e.to_string(),
+                message: e.pointed_message(),
             })
         })
         .collect()

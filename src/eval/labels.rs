@@ -99,11 +99,16 @@ pub fn read_labels(dir: &Path) -> Result<Vec<HandLabel>, EvalError> {
             if line.trim().is_empty() {
                 continue;
             }
-            labels.push(serde_json::from_str(line).map_err(|e| EvalError::Parse {
-                path: path.clone(),
-                line: i + 1,
-                message: format!("not a hand label ({e}); see results/labels/GUIDELINE.md"),
-            })?);
+            labels.push(
+                crate::json_input::parse(line).map_err(|e| EvalError::Parse {
+                    path: path.clone(),
+                    line: i + 1,
+                    message: format!(
+                        "not a hand label ({}); see results/labels/GUIDELINE.md",
+                        e.pointed_message()
+                    ),
+                })?,
+            );
         }
     }
     Ok(labels)

@@ -8,6 +8,7 @@
 //! states).
 
 use crate::data::{Dataset, EvalPair};
+use crate::json_input::{self, JsonInputError};
 use crate::transfer::scene::Scene;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -34,12 +35,10 @@ pub struct TransferTask {
 pub enum TaskError {
     #[error("{}: cannot read the task file: {cause}", path.display())]
     Read { path: PathBuf, cause: String },
-    #[error("{}: not a transfer task (line {line}, column {column}): {message}; see `retask transfer --task-schema` for the format", path.display())]
+    #[error("{}: not a transfer task: {error}; see `retask transfer --task-schema` for the format", path.display())]
     Parse {
         path: PathBuf,
-        line: usize,
-        column: usize,
-        message: String,
+        error: JsonInputError,
     },
     #[error("{}: {} problem(s):\n{}", source_name(path), problems.len(), problems.iter().map(|p| format!("  at {}: {}", p.pointer, p.problem)).collect::<Vec<_>>().join("\n"))]
     Invalid {
@@ -79,11 +78,9 @@ impl TransferTask {
             path: path.to_path_buf(),
             cause: e.to_string(),
         })?;
-        let task: TransferTask = serde_json::from_str(&text).map_err(|e| TaskError::Parse {
+        let task: TransferTask = json_input::parse(&text).map_err(|error| TaskError::Parse {
             path: path.to_path_buf(),
-            line: e.line(),
-            column: e.column(),
-            message: e.to_string(),
+            error,
         })?;
         task.validate().map_err(|problems| TaskError::Invalid {
             path: Some(path.to_path_buf()),

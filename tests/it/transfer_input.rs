@@ -88,7 +88,20 @@ fn each_kind_of_bad_task_is_a_clear_error_naming_file_and_pointer() {
     cases.push(("empty S", t, "/source_sequence", "sequence is empty"));
     let mut t = base.clone();
     t["source_sequence"] = serde_json::json!("fry an egg");
-    cases.push(("not a task", t, "line", "--task-schema"));
+    cases.push((
+        "not a task",
+        t,
+        "at /source_sequence (line",
+        "--task-schema",
+    ));
+    let mut t = base.clone();
+    t["target_scene"]["nodes"][0]["name"] = 12.into();
+    cases.push((
+        "a wrong type deep inside",
+        t,
+        "at /target_scene/nodes/0/name (line",
+        "invalid type: integer `12`, expected a string",
+    ));
     for (what, task, pointer, message) in cases {
         let (ok, stderr) = transfer_cli(&task);
         assert!(!ok, "{what}: accepted");
