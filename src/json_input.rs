@@ -37,13 +37,20 @@ impl JsonInputError {
 
 impl fmt::Display for JsonInputError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let mut located = false;
         if !self.pointer.is_empty() {
-            write!(f, "at {} ", self.pointer)?;
+            write!(f, "at {}", self.pointer)?;
+            located = true;
         }
         if self.line > 0 {
-            write!(f, "(line {}, column {})", self.line, self.column)?;
+            let gap = if located { " " } else { "" };
+            write!(f, "{gap}(line {}, column {})", self.line, self.column)?;
+            located = true;
         }
-        write!(f, ": {}", self.message)
+        if located {
+            write!(f, ": ")?;
+        }
+        write!(f, "{}", self.message)
     }
 }
 
@@ -162,6 +169,26 @@ mod tests {
         assert!(e.line > 0 && e.column > 0);
         assert!(!e.message.contains(" at line "), "{e}");
         assert!(!e.to_string().contains(" at line "), "{e}");
+    }
+
+    #[test]
+    fn an_error_without_a_place_is_its_message_alone() {
+        let e = JsonInputError {
+            pointer: String::new(),
+            line: 0,
+            column: 0,
+            message: "recursion limit exceeded".into(),
+        };
+        assert_eq!(e.to_string(), "recursion limit exceeded");
+        let e = JsonInputError {
+            line: 3,
+            column: 1,
+            ..e
+        };
+        assert_eq!(
+            e.to_string(),
+            "(line 3, column 1): recursion limit exceeded"
+        );
     }
 
     #[test]
