@@ -46,6 +46,7 @@ pub const RUN_FILE: &str = "run.json";
 pub const SUMMARY_JSON: &str = "summary.json";
 pub const SUMMARY_MD: &str = "summary.md";
 pub const FIGURE_SVG: &str = "success_vs_inclusion.svg";
+pub const FIGURE_PNG: &str = "success_vs_inclusion.png";
 
 /// sha256 over every compiled-in prompt template (name and text, in order) and the procedure
 /// judge's prompt: records made with other prompts never mix with these.
@@ -251,6 +252,11 @@ pub fn write_summary(
         message,
     })?;
     write_file(&dir.join(FIGURE_SVG), svg.as_bytes())?;
+    let png = plot::success_png(&summary).map_err(|message| EvalError::Plot {
+        path: dir.join(FIGURE_PNG),
+        message,
+    })?;
+    write_file(&dir.join(FIGURE_PNG), &png)?;
     Ok(summary)
 }
 

@@ -252,6 +252,7 @@ fn the_summary_tables_and_figure_agree_with_the_records() {
     let svg = std::fs::read_to_string(run.dir.path().join(eval::FIGURE_SVG)).unwrap();
     assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(80)]);
     assert!(svg.contains("inclusion ratio") && svg.contains("Property (RAG)"));
+    assert_png_draws_every_curve(&run.dir.path().join(eval::FIGURE_PNG), &run.summary);
     // The records' JSON Schema accepts every line.
     let schema = EvalRecord::json_schema();
     let validator = jsonschema::validator_for(&schema).unwrap();
@@ -682,4 +683,40 @@ fn a_missing_pairs_file_is_named_with_its_reason_once() {
     let reason = std::fs::read(&missing).unwrap_err().to_string();
     assert!(stderr.contains(&missing.display().to_string()), "{stderr}");
     assert_eq!(stderr.matches(&reason).count(), 1, "{stderr}");
+}
+
+/// The PNG figure decodes at the expected size and shows every curve that has a point: a
+/// system's colour, which nothing else in the figure uses, covers at least its dots.
+fn assert_png_draws_every_curve(path: &Path, summary: &Summary) {
+    let file = std::fs::File::open(path).unwrap();
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap();
+    let mut pixels = vec![0; reader.output_buffer_size()];
+    let frame = reader.next_frame(&mut pixels).unwrap();
+    assert_eq!(frame.color_type, png::ColorType::Rgb);
+    assert_eq!(
+        (frame.width, frame.height),
+        (860 * eval::plot::PNG_SCALE, 540 * eval::plot::PNG_SCALE)
+    );
+    let count = |rgb: [u8; 3]| pixels.chunks_exact(3).filter(|p| *p == rgb).count();
+    let mut drawn = 0;
+    for curve in &summary.curves {
+        if curve.points.iter().all(|p| p.rate.percent().is_none()) {
+            continue;
+        }
+        let c = eval::plot::color(curve.system);
+        let n = count([c.0, c.1, c.2]);
+        assert!(n >= 40, "{:?}: {n} pixels of its colour", curve.system);
+        drawn += 1;
+    }
+    assert!(drawn > 0, "no curve has a point");
+    let dark = pixels
+        .chunks_exact(3)
+        .filter(|p| p.iter().all(|&v| v < 60))
+        .count();
+    assert!(
+        dark > 2_000,
+        "{dark} dark pixels: the text and axes are missing"
+    );
 }

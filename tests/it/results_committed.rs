@@ -11,9 +11,10 @@ use retask::eval::judge::Judge;
 use retask::eval::labels::{
     agreements, labels_of_other_texts, read_labels, sequence_fingerprint, HandLabel,
 };
+use retask::eval::plot;
 use retask::eval::runner::rejudge;
 use retask::eval::summary::Filter;
-use retask::eval::{EvalRecord, RecordKey, Summary, System};
+use retask::eval::{EvalRecord, RecordKey, Summary, System, FIGURE_PNG, FIGURE_SVG};
 use std::collections::BTreeSet;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -153,6 +154,26 @@ fn the_readme_quotes_the_committed_rule_baseline_figure() {
     );
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
     assert!(readme.contains(&quoted), "README should quote {quoted}");
+}
+
+#[test]
+fn the_committed_figures_are_this_builds_drawing_of_the_committed_summaries() {
+    for dir in runs() {
+        let committed = summary(&dir);
+        let redraw = "redraw it with `retask eval summarize DIR` and commit the figures";
+        let svg = std::fs::read_to_string(dir.join(FIGURE_SVG)).unwrap();
+        assert!(
+            svg == plot::success_svg(&committed).unwrap(),
+            "{}: {FIGURE_SVG} is not this build's drawing of summary.json; {redraw}",
+            dir.display()
+        );
+        let png = std::fs::read(dir.join(FIGURE_PNG)).unwrap();
+        assert!(
+            png == plot::success_png(&committed).unwrap(),
+            "{}: {FIGURE_PNG} is not this build's drawing of summary.json; {redraw}",
+            dir.display()
+        );
+    }
 }
 
 /// The newest snapshot of the full SmolLM2 run (`…-600pairs-first<N>`).
