@@ -176,14 +176,14 @@ fn the_committed_figures_are_this_builds_drawing_of_the_committed_summaries() {
     }
 }
 
-/// The newest snapshot of the full SmolLM2 run (`…-600pairs-first<N>`).
+/// The full SmolLM2 run (`…-600pairs`), or the newest snapshot of it (`…-600pairs-first<N>`).
 fn full_run_snapshot() -> PathBuf {
     runs()
         .into_iter()
         .filter(|d| {
-            d.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("smollm2-135m-600pairs-first"))
+            d.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                n == "smollm2-135m-600pairs" || n.starts_with("smollm2-135m-600pairs-first")
+            })
         })
         .max()
         .expect("a committed snapshot of the full run")
