@@ -14,8 +14,8 @@ use plotters::prelude::*;
 use std::sync::Once;
 
 /// The figure's size in SVG pixels; the PNG is drawn at [`PNG_SCALE`] times this.
-const WIDTH: u32 = 860;
-const HEIGHT: u32 = 540;
+pub const WIDTH: u32 = 860;
+pub const HEIGHT: u32 = 540;
 /// The PNG's pixels per SVG pixel: sharp on high-density screens and in print.
 pub const PNG_SCALE: u32 = 2;
 

@@ -697,7 +697,10 @@ fn assert_png_draws_every_curve(path: &Path, summary: &Summary) {
     assert_eq!(frame.color_type, png::ColorType::Rgb);
     assert_eq!(
         (frame.width, frame.height),
-        (860 * eval::plot::PNG_SCALE, 540 * eval::plot::PNG_SCALE)
+        (
+            eval::plot::WIDTH * eval::plot::PNG_SCALE,
+            eval::plot::HEIGHT * eval::plot::PNG_SCALE
+        )
     );
     let count = |rgb: [u8; 3]| pixels.chunks_exact(3).filter(|p| *p == rgb).count();
     let mut drawn = 0;
