@@ -105,7 +105,7 @@ fn draw<DB: DrawingBackend>(
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let title = format!(
         "Transfer success vs inclusion ratio — {} (filter (a))",
-        summary.run.model
+        summary.run.model_title()
     );
     let below_title = root
         .margin(px(10), 0, 0, 0)

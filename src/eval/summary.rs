@@ -321,6 +321,18 @@ pub struct RunInfo {
     pub shard: Option<String>,
 }
 
+impl RunInfo {
+    /// The model as a reader should see it in a title: a run of the rule baseline alone has
+    /// no model (its `model` field is [`runner::NO_MODEL`](crate::eval::runner::NO_MODEL)).
+    pub fn model_title(&self) -> &str {
+        if self.model == crate::eval::runner::NO_MODEL {
+            "rule baseline, no model"
+        } else {
+            &self.model
+        }
+    }
+}
+
 /// Tokens and time over all records.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Usage {
@@ -667,7 +679,7 @@ impl Summary {
     pub fn to_markdown(&self) -> String {
         let mut md = String::new();
         let run = &self.run;
-        let _ = writeln!(md, "# Evaluation: {}\n", run.model);
+        let _ = writeln!(md, "# Evaluation: {}\n", run.model_title());
         let _ = writeln!(
             md,
             "- command: `{}`\n- model sha256: `{}`\n- seed {}, prompt hash `{}`\n- machine: {} \

@@ -157,10 +157,16 @@ fn the_readme_quotes_the_committed_rule_baseline_figure() {
 }
 
 #[test]
-fn the_committed_figures_are_this_builds_drawing_of_the_committed_summaries() {
+fn the_committed_figures_and_tables_are_this_builds_drawing_of_the_committed_summaries() {
     for dir in runs() {
         let committed = summary(&dir);
         let redraw = "redraw it with `retask eval summarize DIR` and commit the figures";
+        let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+        assert!(
+            md == committed.to_markdown(),
+            "{}: summary.md is not this build's rendering of summary.json; {redraw}",
+            dir.display()
+        );
         let svg = std::fs::read_to_string(dir.join(FIGURE_SVG)).unwrap();
         assert!(
             svg == plot::success_svg(&committed).unwrap(),
