@@ -40,6 +40,9 @@ pub enum EvalError {
     /// Boxed: a task error is large, and every function of the evaluation returns this type.
     #[error(transparent)]
     Task(Box<crate::transfer::task::TaskError>),
+    /// A file that parses but lacks what it must hold (the message names the field).
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
     #[error("cannot draw {}: {message}", path.display())]
     Plot { path: PathBuf, message: String },
 }

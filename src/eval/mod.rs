@@ -336,13 +336,26 @@ pub fn compare(dirs: &[PathBuf]) -> Result<String, EvalError> {
             line: e.line(),
             message: format!("not a summary.json of this version ({e})"),
         })?;
-        for row in &s.success[0].rows {
-            let a = s.success[1].rows.iter().find(|r| r.system == row.system);
+        let table = |filter| s.success.iter().find(|t| t.filter == filter);
+        let (Some(b), a) = (
+            table(summary::Filter::Predicted),
+            table(summary::Filter::Requirements),
+        ) else {
+            return Err(EvalError::Invalid {
+                path,
+                message: "field `success` has no table under filter (b) (`\"filter\": \
+                          \"predicted\"`); write the summary again with `retask eval summarize \
+                          DIR`"
+                    .into(),
+            });
+        };
+        for row in &b.rows {
+            let a = a.and_then(|a| a.rows.iter().find(|r| r.system == row.system));
             let c = s.criteria.iter().find(|r| r.system == row.system);
             let act = s.activity.iter().find(|r| r.system == row.system);
             out.push_str(&format!(
                 "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
-                s.run.model,
+                s.run.model_title(),
                 row.system,
                 fmt(&row.total),
                 a.map_or("–".into(), |a| fmt(&a.total)),

@@ -299,3 +299,78 @@ fn a_summary_where_nothing_succeeds_says_so() {
     assert!(notes.contains("Nothing succeeds"), "{notes}");
     assert!(!notes.contains("too easy"), "{notes}");
 }
+
+/// `retask eval compare` over every committed run: one row per run and system, each with the
+/// success rates its summary.json holds under both filters, then the paper's five rows.
+#[test]
+fn compare_prints_each_committed_runs_rates_and_the_papers_rows() {
+    let dirs = runs();
+    let table = retask::eval::compare(&dirs).unwrap();
+    let lines: Vec<&str> = table.lines().collect();
+    let rate = |r: &retask::eval::summary::Rate| match r.percent() {
+        Some(p) => format!("{p:.1} ({}/{})", r.success, r.filtered),
+        None => "–".into(),
+    };
+    let mut rows = 0;
+    for dir in &dirs {
+        let s = summary(dir);
+        let of = |f: Filter| s.success.iter().find(|t| t.filter == f).unwrap();
+        for row in &of(Filter::Predicted).rows {
+            let a = of(Filter::Requirements)
+                .rows
+                .iter()
+                .find(|r| r.system == row.system)
+                .unwrap();
+            let want = format!(
+                "| {} | {} | {} | {} |",
+                s.run.model_title(),
+                row.system,
+                rate(&row.total),
+                rate(&a.total)
+            );
+            assert!(
+                lines.iter().any(|l| l.starts_with(&want)),
+                "{}: no line starting {want:?} in\n{table}",
+                dir.display()
+            );
+            rows += 1;
+        }
+    }
+    assert_eq!(lines.len(), 2 + rows + 5, "{table}");
+    for (system, rate) in [
+        ("direct", "90.4 (292/323)"),
+        ("property-rag", "97.0 (318/328)"),
+    ] {
+        let want = format!("| GPT-4o (paper) | {system} | {rate} |");
+        assert!(lines.iter().any(|l| l.starts_with(&want)), "{want}");
+    }
+    // The run of the rule baseline alone is named as such, not by its placeholder model.
+    assert!(
+        table.contains("| rule baseline, no model | rule-baseline |"),
+        "{table}"
+    );
+    assert!(!table.contains("| none |"), "{table}");
+}
+
+/// A summary.json without a table under filter (b) is an error naming the file and the
+/// field, not a panic; a directory without one names the missing file.
+#[test]
+fn compare_names_the_file_and_field_it_cannot_use() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = summary(&runs()[0]);
+    s.success.retain(|t| t.filter != Filter::Predicted);
+    let path = dir.path().join("summary.json");
+    std::fs::write(&path, serde_json::to_string(&s).unwrap()).unwrap();
+    let err = retask::eval::compare(&[dir.path().to_owned()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&path.display().to_string()) && err.contains("`success`"),
+        "{err}"
+    );
+    let empty = tempfile::tempdir().unwrap();
+    let err = retask::eval::compare(&[empty.path().to_owned()])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("summary.json"), "{err}");
+}
