@@ -603,7 +603,13 @@ impl Summary {
     /// What a reader must be told about these numbers.
     fn warnings(&self) -> Vec<String> {
         let mut notes = Vec::new();
-        let table = &self.success[1];
+        let Some(table) = self
+            .success
+            .iter()
+            .find(|t| t.filter == Filter::Requirements)
+        else {
+            return notes;
+        };
         let rate = |s: System| {
             table
                 .rows
