@@ -310,6 +310,38 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
             );
         }
     }
+    // run.json from the start, its wall time brought up to date after each batch: an
+    // interrupted run keeps what it spent and can be summarized or merged as it is.
+    let mut info = RunInfo {
+        command: command_line(),
+        model: identity
+            .as_ref()
+            .map_or(eval::runner::NO_MODEL.into(), |i| i.id.clone()),
+        model_sha256: identity
+            .as_ref()
+            .map_or(eval::runner::NO_MODEL.into(), |i| i.sha256.clone()),
+        judge_model: judge.as_ref().map(|(_, id)| id.id.clone()),
+        seed: args.seed,
+        prompt_hash,
+        machine: eval::cpu_model(),
+        threads,
+        pairs: previous.as_ref().map_or(0, |p| p.pairs),
+        systems: systems.clone(),
+        wall_seconds: 0.0,
+        shard: shard.map(|s| s.to_string()),
+    };
+    let earlier_wall = previous.as_ref().map_or(0.0, |p| p.wall_seconds);
+    if let Some(prev) = &previous {
+        for s in &prev.systems {
+            if !info.systems.contains(s) {
+                info.systems.push(*s);
+            }
+        }
+        info.systems.sort();
+    }
+    info.wall_seconds = earlier_wall;
+    eval::write_run(&args.out, &info)?;
+    let (mut recorded_made, mut run_written) = (0, std::time::Instant::now());
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -361,38 +393,26 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
                 );
             }
             bar.set_message(message);
+            // Records come in a batch's bursts (the baseline's all at once): at most one
+            // write every 5 s, and the last.
+            let run_due = run_written.elapsed().as_secs() >= 5 || p.done == p.total;
+            if p.made > recorded_made && run_due {
+                recorded_made = p.made;
+                run_written = std::time::Instant::now();
+                info.wall_seconds = earlier_wall + started.elapsed().as_secs_f64();
+                info.pairs = info.pairs.max(p.total / systems.len().max(1));
+                if let Err(e) = eval::write_run(&args.out, &info) {
+                    bar.suspend(|| eprintln!("warning: {e:#} (the run goes on)"));
+                }
+            }
         },
     )?;
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
-    let mut info = RunInfo {
-        command: command_line(),
-        model: identity
-            .as_ref()
-            .map_or(eval::runner::NO_MODEL.into(), |i| i.id.clone()),
-        model_sha256: identity
-            .as_ref()
-            .map_or(eval::runner::NO_MODEL.into(), |i| i.sha256.clone()),
-        judge_model: judge.as_ref().map(|(_, id)| id.id.clone()),
-        seed: args.seed,
-        prompt_hash,
-        machine: eval::cpu_model(),
-        threads,
-        pairs: outcome.selected_pairs,
-        systems,
-        wall_seconds: wall,
-        shard: shard.map(|s| s.to_string()),
-    };
-    if let Some(prev) = previous {
-        info.wall_seconds += prev.wall_seconds;
-        for s in prev.systems {
-            if !info.systems.contains(&s) {
-                info.systems.push(s);
-            }
-        }
-        info.systems.sort();
-        info.pairs = info.pairs.max(prev.pairs);
-    }
+    info.wall_seconds = earlier_wall + wall;
+    info.pairs = outcome
+        .selected_pairs
+        .max(previous.as_ref().map_or(0, |p| p.pairs));
     let labels = Some(args.labels.as_path()).filter(|p| Path::new(p).exists());
     let summary = eval::write_summary(&args.out, &info, labels)?;
     let replayed = match outcome.replayed_calls {

@@ -131,6 +131,19 @@ pub fn read_run(dir: &Path) -> Result<Option<RunInfo>, EvalError> {
     }
 }
 
+/// Writes `dir/run.json` (atomically, creating `dir`). A run writes it when it starts and
+/// again after each batch of records, so an interrupted run's directory says what made its
+/// records and for how long (up to its last batch) and can be summarized or merged as it is.
+pub fn write_run(dir: &Path, run: &RunInfo) -> Result<(), EvalError> {
+    std::fs::create_dir_all(dir).map_err(EvalError::io(dir))?;
+    write_file(
+        &dir.join(RUN_FILE),
+        serde_json::to_string_pretty(run)
+            .expect("run info serializes")
+            .as_bytes(),
+    )
+}
+
 fn write_file(path: &Path, contents: &[u8]) -> Result<(), EvalError> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, contents).map_err(EvalError::io(&tmp))?;
@@ -234,12 +247,7 @@ pub fn write_summary(
         summary.disagreements = labels::disagreements(&records, &labels);
         summary.labels_of_other_texts = labels::labels_of_other_texts(&records, &labels);
     }
-    write_file(
-        &dir.join(RUN_FILE),
-        serde_json::to_string_pretty(run)
-            .expect("run info serializes")
-            .as_bytes(),
-    )?;
+    write_run(dir, run)?;
     write_file(
         &dir.join(SUMMARY_JSON),
         serde_json::to_string_pretty(&summary)

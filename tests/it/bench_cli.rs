@@ -3,23 +3,16 @@
 //! the bandwidth floor beside the figure). Speed is not asserted, only that the figures are
 //! there and consistent; with `--json-schema`, that sparse logits gave the tokens full rows did.
 
+use crate::support::cli::retask_ok;
 use crate::support::models::{model_path, SMOLLM2};
 use std::process::Command;
 
 /// `retask bench --json` on SmolLM2 at one thread with `args`: its stdout's lines, parsed.
 fn bench_rows(args: &[&str]) -> Vec<serde_json::Value> {
     model_path(SMOLLM2);
-    let out = Command::new(env!("CARGO_BIN_EXE_retask"))
-        .args(["bench", "--json", "--model", SMOLLM2, "--threads", "1"])
-        .args(["--prompt-tokens", "16", "--repetitions", "1"])
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let base = ["bench", "--json", "--model", SMOLLM2, "--threads", "1"];
+    let sizes = ["--prompt-tokens", "16", "--repetitions", "1"];
+    let out = retask_ok(base.iter().chain(&sizes).chain(args));
     let stdout = String::from_utf8(out.stdout).unwrap();
     stdout
         .lines()

@@ -5,6 +5,7 @@
 
 use retask::data::check::check_dataset;
 use serde_json::Value;
+use std::ffi::OsStr;
 use std::path::Path;
 use std::process::Command;
 
@@ -133,14 +134,10 @@ fn the_cli_exits_non_zero_and_names_the_problem() {
         stderr.contains(&*name) && stderr.contains("/initial/edges/0/from"),
         "{stderr}"
     );
-    let clean = Command::new(env!("CARGO_BIN_EXE_retask"))
-        .args(["data", "check", "--data"])
-        .arg(Path::new(&crate::support::data::committed()))
-        .output()
-        .unwrap();
-    assert!(
-        clean.status.success(),
-        "{}",
-        String::from_utf8_lossy(&clean.stderr)
-    );
+    crate::support::cli::retask_ok([
+        OsStr::new("data"),
+        OsStr::new("check"),
+        OsStr::new("--data"),
+        Path::new(&crate::support::data::committed()).as_os_str(),
+    ]);
 }

@@ -328,6 +328,17 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
         llm_lines_at_kill > 0,
         "killed after the first pair's records"
     );
+    // The killed run's run.json names its model and the time it spent up to its last batch,
+    // and its directory can be summarized as it is.
+    let at_kill = eval::read_run(Path::new(&out)).unwrap().expect("run.json");
+    assert_eq!(at_kill.model_sha256, run.identity.sha256);
+    assert!(at_kill.wall_seconds > 0.0, "{at_kill:?}");
+    crate::support::cli::retask_ok(["eval", "summarize", &out]);
+    let partial_summary: Summary = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(&out).join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(partial_summary.records, partial.len());
     let resumed_run = Command::new(env!("CARGO_BIN_EXE_retask"))
         .args(args)
         .output()
@@ -357,6 +368,12 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_records() {
     }
     let info = eval::read_run(Path::new(&out)).unwrap().unwrap();
     assert_eq!(info.model_sha256, run.identity.sha256);
+    assert!(
+        info.wall_seconds > at_kill.wall_seconds,
+        "the resumed run's wall time adds to the killed one's: {} after {}",
+        info.wall_seconds,
+        at_kill.wall_seconds
+    );
 }
 
 /// The identity rule-baseline runs are keyed by.

@@ -9,7 +9,7 @@ use retask::eval::record::EvalRecord;
 use retask::eval::summary::{Summary, RANGES};
 use retask::transfer::TransferTask;
 use serde_json::json;
-use std::process::Command;
+use std::ffi::OsStr;
 
 /// The text of every visible list row's result cell.
 fn visible_results(browser: &mut Browser) -> Vec<String> {
@@ -129,18 +129,12 @@ fn a_report_of_a_real_run_works_in_chromium() {
     let run = &crate::eval_run::small_run().dir;
     let pages = tempfile::tempdir().unwrap();
     let page = pages.path().join("report.html");
-    let out = Command::new(env!("CARGO_BIN_EXE_retask"))
-        .arg("report")
-        .arg(run.path())
-        .arg("--out")
-        .arg(&page)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "retask report failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::support::cli::retask_ok([
+        OsStr::new("report"),
+        run.path().as_os_str(),
+        OsStr::new("--out"),
+        page.as_os_str(),
+    ]);
     let summary = retask::report::run::read_summary(run.path()).unwrap();
     let markdown = std::fs::read_to_string(run.path().join("summary.md")).unwrap();
     let records = retask::eval::records_of_run(run.path(), &summary.run).unwrap();
