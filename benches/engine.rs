@@ -140,6 +140,35 @@ fn sampler() {
             });
             println!("vocab {vocab:>7}  {name:<24} {us:>8.1}");
         }
+        // The baseline of greedy's two-pass argmax, in the same run: one `>` scan.
+        let scan = |logits: &[f32]| {
+            let (mut best, mut best_val) = (0, f32::NEG_INFINITY);
+            for (i, &l) in logits.iter().enumerate() {
+                if l > best_val {
+                    (best, best_val) = (i, l);
+                }
+            }
+            best
+        };
+        let us = time_us(200, || {
+            std::hint::black_box(scan(std::hint::black_box(&logits)));
+        });
+        println!(
+            "vocab {vocab:>7}  {:<24} {us:>8.1}",
+            "greedy, one scan (before)"
+        );
+        // Greedy's worst case: the largest logit last, so its second pass reads them all.
+        let mut last = logits.clone();
+        last[vocab - 1] = 1e6;
+        let mut s = Sampler::new(SamplingOptions::greedy());
+        let us = time_us(200, || {
+            std::hint::black_box(s.sample(&last));
+        });
+        println!("vocab {vocab:>7}  {:<24} {us:>8.1}", "greedy, largest last");
+        let us = time_us(200, || {
+            std::hint::black_box(scan(std::hint::black_box(&last)));
+        });
+        println!("vocab {vocab:>7}  {:<24} {us:>8.1}", "  one scan (before)");
     }
 }
 

@@ -213,8 +213,45 @@ impl Sampler {
     }
 }
 
-/// Index of the largest logit (the lowest index among ties).
+/// Index of the largest logit (the lowest index among ties; NaN never counts; 0 when no
+/// logit is above `-inf`).
+///
+/// Two passes: the largest value, kept in 16 lanes so the compiler makes it a vector max,
+/// then the first index holding it. The same answer as one `>` scan ([`argmax_scan`]),
+/// several times faster over a large vocabulary (Gemma 3 decodes greedily over 262,144
+/// logits a token: `cargo bench --bench engine`, "Sampler").
 pub fn argmax(logits: &[f32]) -> u32 {
+    const LANES: usize = 16;
+    let mut lanes = [f32::NEG_INFINITY; LANES];
+    let chunks = logits.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for chunk in chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            // `v > lane` is false for NaN, as in the scan.
+            *lane = if v > *lane { v } else { *lane };
+        }
+    }
+    let max = lanes
+        .iter()
+        .chain(tail)
+        .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+    if max == f32::NEG_INFINITY {
+        return 0;
+    }
+    // The first chunk holding it, tested 16 at a time without an early exit (so it too is a
+    // vector loop), then the index within. `==` also finds a zero of the other sign, as the
+    // scan does (neither zero is `>` the other).
+    let at = logits
+        .chunks(LANES)
+        .position(|chunk| chunk.iter().fold(false, |hit, &v| hit | (v == max)))
+        .unwrap_or(0);
+    let chunk = &logits[at * LANES..(at * LANES + LANES).min(logits.len())];
+    (at * LANES + chunk.iter().position(|&l| l == max).unwrap_or(0)) as u32
+}
+
+/// [`argmax`] as one scan: the reference it is tested against.
+#[cfg(test)]
+fn argmax_scan(logits: &[f32]) -> u32 {
     let mut best = 0;
     let mut best_val = f32::NEG_INFINITY;
     for (i, &l) in logits.iter().enumerate() {
@@ -244,6 +281,55 @@ mod tests {
             s.sample(&l) as usize,
             l.iter().position(|&x| x == 9.99).unwrap()
         );
+    }
+
+    /// The two-pass argmax gives the scan's index on any logits: ties (first wins), NaN,
+    /// infinities, zeros of both signs, every length around the 16 lanes.
+    #[test]
+    fn argmax_is_the_scans_index() {
+        let specials = [
+            f32::NAN,
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            f32::MAX,
+            f32::MIN,
+        ];
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in (0..70).chain([1000, 49_152, 262_144]) {
+            for round in 0..20 {
+                let logits: Vec<f32> = (0..len)
+                    .map(|_| {
+                        let r = next();
+                        match (r >> 60, round % 4) {
+                            // Few distinct values: many ties.
+                            (_, 0) => (r % 4) as f32,
+                            (0..=2, _) => specials[(r % specials.len() as u64) as usize],
+                            _ => (r % 2001) as f32 / 100.0 - 10.0,
+                        }
+                    })
+                    .collect();
+                assert_eq!(
+                    argmax(&logits),
+                    argmax_scan(&logits),
+                    "length {len}, round {round}: {:?}",
+                    &logits[..len.min(40)]
+                );
+            }
+            let all_nan = vec![f32::NAN; len];
+            assert_eq!(argmax(&all_nan), 0);
+            let all_masked = vec![f32::NEG_INFINITY; len];
+            assert_eq!(argmax(&all_masked), 0);
+        }
     }
 
     #[test]
