@@ -40,6 +40,12 @@ pub enum EvalError {
     /// Boxed: a task error is large, and every function of the evaluation returns this type.
     #[error(transparent)]
     Task(Box<crate::transfer::task::TaskError>),
+    #[error(
+        "{}: another process (a `retask eval` or `eval merge` into this directory) is writing \
+         it; wait for it to end or stop it — one run per --out directory, and each shard its own",
+        path.display()
+    )]
+    Busy { path: PathBuf },
     /// A file that parses but lacks what it must hold (the message names the field).
     #[error("{}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },

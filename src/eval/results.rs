@@ -19,6 +19,10 @@ pub const RESULTS_FILE: &str = "results.jsonl";
 /// file beside it, made durable, then renamed over it, so a crash leaves the old file or the
 /// new one, never a mix.
 pub fn replace_records(path: &Path, records: &[EvalRecord]) -> Result<(), EvalError> {
+    // Not under a run that is appending to it: its records would go to the replaced file.
+    if let Ok(current) = File::open(path) {
+        lock(&current, path, false)?;
+    }
     let temporary = path.with_extension("jsonl.tmp");
     let mut text = String::new();
     for record in records {
@@ -36,6 +40,27 @@ pub fn replace_records(path: &Path, records: &[EvalRecord]) -> Result<(), EvalEr
         Ok(())
     };
     write().map_err(EvalError::io(path))
+}
+
+/// Takes the advisory lock of an open results file (`exclusive` for a writer), or
+/// [`EvalError::Busy`] when another process holds it. The lock goes with the file handle.
+fn lock(file: &File, path: &Path, exclusive: bool) -> Result<(), EvalError> {
+    let taken = if exclusive {
+        file.try_lock()
+    } else {
+        file.try_lock_shared()
+    };
+    match taken {
+        Ok(()) => Ok(()),
+        Err(std::fs::TryLockError::WouldBlock) => Err(EvalError::Busy {
+            path: path.to_owned(),
+        }),
+        // A file system without locks still runs; it only loses this guard.
+        Err(std::fs::TryLockError::Error(e)) if e.kind() == std::io::ErrorKind::Unsupported => {
+            Ok(())
+        }
+        Err(std::fs::TryLockError::Error(e)) => Err(EvalError::io(path)(e)),
+    }
 }
 
 /// Reads every record of a results file (a missing file has none). A torn last line (no
@@ -79,10 +104,12 @@ pub struct ResultsFile {
 
 impl ResultsFile {
     /// Opens (creating) `dir/results.jsonl`, cutting off a torn last line.
+    /// The file stays locked (an advisory exclusive lock) while this is open: a second
+    /// writer is refused ([`EvalError::Busy`]) instead of appending beside it or cutting off
+    /// its half-written line as torn.
     pub fn open(dir: &Path) -> Result<ResultsFile, EvalError> {
         std::fs::create_dir_all(dir).map_err(EvalError::io(dir))?;
         let path = dir.join(RESULTS_FILE);
-        let (records, torn) = read_records(&path)?;
         let mut file = OpenOptions::new()
             .create(true)
             .read(true)
@@ -90,6 +117,8 @@ impl ResultsFile {
             .truncate(false)
             .open(&path)
             .map_err(EvalError::io(&path))?;
+        lock(&file, &path, true)?;
+        let (records, torn) = read_records(&path)?;
         if let Some(at) = torn {
             file.set_len(at).map_err(EvalError::io(&path))?;
             file.sync_all().map_err(EvalError::io(&path))?;

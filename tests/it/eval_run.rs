@@ -457,6 +457,47 @@ fn shards_merged_equal_one_run() {
     assert!("0/2".parse::<Shard>().is_err() && "3/2".parse::<Shard>().is_err());
 }
 
+/// While one process writes an output directory, a second `retask eval` into it, and a
+/// re-judging of its records, are refused with the directory's results file named; once the
+/// writer is done, the same command runs.
+#[test]
+fn a_second_writer_of_one_directory_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    baseline_run(dir.path(), 2, None);
+    let writer = eval::results::ResultsFile::open(dir.path()).unwrap();
+    let args = [
+        "eval",
+        "--variants",
+        "rule-baseline",
+        "--limit",
+        "3",
+        "--out",
+        out,
+    ];
+    let second = Command::new(env!("CARGO_BIN_EXE_retask"))
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success(), "{stderr}");
+    let path = dir.path().join(RESULTS_FILE);
+    assert!(
+        stderr.contains(&path.display().to_string()) && stderr.contains("another process"),
+        "{stderr}"
+    );
+    let err = eval::rejudge_dir(dataset(), dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("another process"), "{err}");
+    let (records, _) = read_records(&path).unwrap();
+    assert_eq!(records.len(), 2, "the refused runs wrote nothing");
+    drop(writer);
+    crate::support::cli::retask_ok(args);
+    let (records, _) = read_records(&path).unwrap();
+    assert_eq!(records.len(), 3);
+}
+
 #[test]
 fn a_torn_last_line_is_cut_off_and_redone() {
     let dir = tempfile::tempdir().unwrap();
