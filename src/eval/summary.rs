@@ -324,6 +324,14 @@ pub struct RunInfo {
 impl RunInfo {
     /// The model as a reader should see it in a title: a run of the rule baseline alone has
     /// no model (its `model` field is [`runner::NO_MODEL`](crate::eval::runner::NO_MODEL)).
+    /// "1 thread", "2 threads".
+    pub fn threads_text(&self) -> String {
+        match self.threads {
+            1 => "1 thread".to_owned(),
+            n => format!("{n} threads"),
+        }
+    }
+
     pub fn model_title(&self) -> &str {
         if self.model == crate::eval::runner::NO_MODEL {
             "rule baseline, no model"
@@ -689,13 +697,13 @@ impl Summary {
         let _ = writeln!(
             md,
             "- command: `{}`\n- model sha256: `{}`\n- seed {}, prompt hash `{}`\n- machine: {} \
-             ({} threads)\n- {} pairs, {} records, wall time {:.0} s{}\n",
+             ({})\n- {} pairs, {} records, wall time {:.0} s{}\n",
             run.command,
             run.model_sha256,
             run.seed,
             short(&run.prompt_hash),
             run.machine,
-            run.threads,
+            run.threads_text(),
             run.pairs,
             self.records,
             run.wall_seconds,

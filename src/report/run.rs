@@ -499,7 +499,7 @@ pub fn summary_page(
             "model sha256 {} · seed {} · {} pairs, {} records · wall time {:.0} s",
             run.model_sha256, run.seed, run.pairs, summary.records, run.wall_seconds
         ),
-        format!("machine: {} ({} threads)", run.machine, run.threads),
+        format!("machine: {} ({})", run.machine, run.threads_text()),
     ];
     page.subtitle
         .extend(summary.notes.iter().map(|n| format!("Note: {n}")));
