@@ -327,19 +327,16 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
         threads,
         pairs: previous.as_ref().map_or(0, |p| p.pairs),
         systems: systems.clone(),
-        wall_seconds: 0.0,
+        wall_seconds: previous.as_ref().map_or(0.0, |p| p.wall_seconds),
         shard: shard.map(|s| s.to_string()),
     };
-    let earlier_wall = previous.as_ref().map_or(0.0, |p| p.wall_seconds);
-    if let Some(prev) = &previous {
-        for s in &prev.systems {
-            if !info.systems.contains(s) {
-                info.systems.push(*s);
-            }
+    let earlier_wall = info.wall_seconds;
+    for s in previous.iter().flat_map(|p| &p.systems) {
+        if !info.systems.contains(s) {
+            info.systems.push(*s);
         }
-        info.systems.sort();
     }
-    info.wall_seconds = earlier_wall;
+    info.systems.sort();
     eval::write_run(&args.out, &info)?;
     let (mut recorded_made, mut run_written) = (0, std::time::Instant::now());
     let bar = ProgressBar::new(0);
@@ -410,9 +407,7 @@ fn run_eval(args: RunArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     info.wall_seconds = earlier_wall + wall;
-    info.pairs = outcome
-        .selected_pairs
-        .max(previous.as_ref().map_or(0, |p| p.pairs));
+    info.pairs = info.pairs.max(outcome.selected_pairs);
     let labels = Some(args.labels.as_path()).filter(|p| Path::new(p).exists());
     let summary = eval::write_summary(&args.out, &info, labels)?;
     let replayed = match outcome.replayed_calls {

@@ -322,8 +322,6 @@ pub struct RunInfo {
 }
 
 impl RunInfo {
-    /// The model as a reader should see it in a title: a run of the rule baseline alone has
-    /// no model (its `model` field is [`runner::NO_MODEL`](crate::eval::runner::NO_MODEL)).
     /// "1 thread", "2 threads".
     pub fn threads_text(&self) -> String {
         match self.threads {
@@ -332,6 +330,8 @@ impl RunInfo {
         }
     }
 
+    /// The model as a reader should see it in a title: a run of the rule baseline alone has
+    /// no model (its `model` field is [`runner::NO_MODEL`](crate::eval::runner::NO_MODEL)).
     pub fn model_title(&self) -> &str {
         if self.model == crate::eval::runner::NO_MODEL {
             "rule baseline, no model"
